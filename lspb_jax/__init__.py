@@ -1,0 +1,49 @@
+"""lspb_jax: batched, jit-compiled, differentiable LSPB trajectories.
+
+Linear segments with parabolic blends (Craig, *Introduction to Robotics*,
+ch. 7): single segments, Craig's via-point method, evaluation at any time, a
+real-time reference generator, and a feasibility-preserving parametrization
+for gradient-based tuning. Everything is a pure function over pytrees and
+works under ``jax.jit``, ``jax.vmap`` and ``jax.grad``.
+"""
+
+from lspb_jax import realtime, reparam
+from lspb_jax.evaluate import evaluate
+from lspb_jax.realtime import RealtimeState
+from lspb_jax.realtime import init as realtime_init
+from lspb_jax.realtime import step as realtime_step
+from lspb_jax.realtime import stream as realtime_stream
+from lspb_jax.reparam import (
+    accel_bounds,
+    accels_from_params,
+    accels_to_params,
+    durations_from_params,
+    durations_to_params,
+)
+from lspb_jax.sample import Sample
+from lspb_jax.segment import blend_time, lspb, min_accel
+from lspb_jax.via import Plan, plan, plan_checked
+
+__all__ = [
+    "Plan",
+    "RealtimeState",
+    "Sample",
+    "accel_bounds",
+    "accels_from_params",
+    "accels_to_params",
+    "blend_time",
+    "durations_from_params",
+    "durations_to_params",
+    "evaluate",
+    "lspb",
+    "min_accel",
+    "plan",
+    "plan_checked",
+    "realtime",
+    "realtime_init",
+    "realtime_step",
+    "realtime_stream",
+    "reparam",
+]
+
+__version__ = "0.1.0"

@@ -1,0 +1,43 @@
+"""Gradient-safe primitives and the feasibility tolerance shared by the planner.
+
+Each shim is a "double where": the unsafe operation is evaluated only on a safe
+stand-in value, so neither its value nor its derivative can be inf or NaN on
+the branch that is thrown away (a plain ``jnp.where`` still differentiates the
+discarded branch and multiplies its NaN by zero, which gives NaN).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+
+# Feasibility is decided with this many units of float rounding, relative to the
+# natural scale of the quantity (a segment duration, a duration squared). An
+# acceleration computed as exactly 4|dq|/tf**2 may round one ulp below the bound;
+# it must still count as feasible (the no-linear-segment case).
+TOLERANCE_ULPS = 16
+
+
+def eps(dtype) -> float:
+    """Machine epsilon of a floating dtype."""
+    return float(jnp.finfo(dtype).eps)
+
+
+def safe_sqrt(x: Array) -> Array:
+    """sqrt(max(x, 0)) with a zero (not infinite) derivative at x <= 0.
+
+    At x == 0 the true derivative is infinite. The planner only takes square
+    roots of quantities whose infinite sensitivity cancels in every evaluated
+    trajectory sample (a blend length at the minimum acceleration), so a zero
+    derivative there keeps gradients finite without changing them elsewhere.
+    """
+    positive = x > 0
+    # Safe stand-in 1.0: sqrt and its derivative are finite there.
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
+def safe_divide(num: Array, den: Array) -> Array:
+    """num / den, and 0 where den == 0 (with a finite derivative there)."""
+    nonzero = den != 0
+    # Safe stand-in 1.0 for the denominator: no inf/NaN in value or derivative.
+    return jnp.where(nonzero, num / jnp.where(nonzero, den, 1.0), 0.0)

@@ -1,0 +1,88 @@
+"""Eager input validation: structure errors always, value errors when concrete.
+
+Errors come in three tiers (see the README): shapes and dtypes are checked
+here and raise ``ValueError`` even under ``jax.jit`` (they are static); values
+are checked here only when the inputs are concrete, i.e. outside any JAX
+transformation; under a transformation values are reported through the
+``feasible`` mask of a plan instead, and :func:`lspb_jax.plan_checked` gives
+``checkify`` errors for traced code.
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def is_concrete(*values) -> bool:
+    """True when no value is a JAX tracer (we are not inside jit/vmap/grad)."""
+    return not any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves(values))
+
+
+def float_dtype(*values):
+    """The floating dtype the computation runs in (float32 unless x64 is on)."""
+    arrays = [np.asarray(v) if isinstance(v, list | tuple) else v for v in values]
+    return jnp.result_type(*arrays, 0.0)
+
+
+def as_float_array(value, name: str, dtype) -> jax.Array:
+    """Convert to a floating JAX array, rejecting integer and boolean arrays.
+
+    Python scalars and lists are accepted (``accels=2`` means 2.0); a typed
+    integer array is almost always a mistake (degrees truncated to ints, an
+    index array passed by accident), so it is refused.
+    """
+    kind = getattr(getattr(value, "dtype", None), "kind", None)
+    if kind is not None and kind not in "f":
+        raise ValueError(
+            f"{name} has dtype {value.dtype}; pass floating-point values "
+            f"(for example {name}.astype(float))"
+        )
+    if kind is None and not isinstance(value, numbers.Real | Sequence | np.ndarray):
+        raise ValueError(f"{name} must be an array of floats, got {type(value).__name__}")
+    return jnp.asarray(value, dtype=dtype)
+
+
+def format_index(index: Sequence[int]) -> str:
+    return ", ".join(str(int(i)) for i in index)
+
+
+def element(name: str, index: Sequence[int]) -> str:
+    """``name[i, j]`` (or just ``name`` for a scalar)."""
+    return f"{name}[{format_index(index)}]" if len(index) else name
+
+
+def first_index(mask: np.ndarray) -> tuple[int, ...] | None:
+    """Index of the first True element of a boolean array, in C order."""
+    flat = np.flatnonzero(mask)
+    if flat.size == 0:
+        return None
+    return tuple(int(i) for i in np.unravel_index(flat[0], mask.shape))
+
+
+def more(mask: np.ndarray) -> str:
+    extra = int(np.count_nonzero(mask)) - 1
+    return f" (and {extra} more)" if extra > 0 else ""
+
+
+def check_finite(name: str, value: jax.Array) -> None:
+    bad = ~np.isfinite(np.asarray(value))
+    index = first_index(bad)
+    if index is not None:
+        raise ValueError(
+            f"{element(name, index)} = {np.asarray(value)[index]} is not finite{more(bad)}"
+        )
+
+
+def check_positive(name: str, value: jax.Array, what: str) -> None:
+    array = np.asarray(value)
+    bad = ~(array > 0)
+    index = first_index(bad)
+    if index is not None:
+        raise ValueError(
+            f"{element(name, index)} = {array[index]} must be positive ({what}){more(bad)}"
+        )

@@ -1,0 +1,86 @@
+"""Sampling a plan at arbitrary times, without gathers or branches.
+
+Each segment ``s`` is a quadratic about its anchor,
+``q_s(t) = p_s + v_s u + a_s u^2 / 2`` with ``u = t - anchor_s``. A sample
+takes the last segment whose start time is ``<= t`` (so ``qdd`` is
+right-continuous at a switch and zero-length segments are skipped); before
+0 it holds the first point, from ``duration`` on the last point with zero
+velocity and acceleration. Written as a chain of selects over the ``S``
+segments (a static Python loop), it fuses into one elementwise kernel: O(S)
+arithmetic per sample, which for hand-sized ``n`` is cheaper than locating the
+segment and gathering its coefficients.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.typing import ArrayLike
+
+from lspb_jax import _validate
+from lspb_jax.sample import Sample
+from lspb_jax.via import Plan
+
+
+def evaluate(plan: Plan, t: ArrayLike) -> Sample:
+    """Position, velocity and acceleration of every trajectory at times ``t``.
+
+    Args:
+      plan: a :class:`~lspb_jax.Plan` with batch shape ``(...)``.
+      t: times [s]: ``(T,)`` (one grid for the whole batch), ``(..., T)`` (a
+        grid per batch element; leading dimensions broadcast against the
+        plan's), or a scalar.
+
+    Returns:
+      ``Sample`` of arrays ``(..., T, J)`` (``(..., J)`` for scalar ``t``).
+      Position and velocity are continuous across every switch; at
+      ``t >= plan.duration`` the trajectory is exactly at the last point with
+      zero velocity. Infeasible joints (``~plan.feasible``) give finite,
+      meaningless values.
+    """
+    t = _validate.as_float_array(t, "t", plan.points.dtype)
+    batch = plan.batch_shape
+    if _validate.is_concrete(t):
+        _validate.check_finite("t", t)
+    if t.ndim == 0:
+        return jax.tree.map(lambda x: x[..., 0, :], evaluate(plan, t[None]))
+    if t.ndim - 1 > len(batch):
+        raise ValueError(
+            f"t has shape {t.shape}; expected (T,) or (..., T) with batch dimensions "
+            f"broadcastable to the plan's {batch}"
+        )
+    t = t.reshape((1,) * (len(batch) + 1 - t.ndim) + t.shape)
+    try:
+        np.broadcast_shapes(t.shape[:-1], batch)
+    except ValueError:
+        raise ValueError(
+            f"t has batch dimensions {t.shape[:-1]} that do not broadcast with the plan's {batch}"
+        ) from None
+    return _evaluate(plan, t)
+
+
+@jax.jit
+def _evaluate(plan: Plan, t: jax.Array) -> Sample:
+    t = t[..., :, None]  # (..., T, 1)
+
+    def segment(x: jax.Array, s: int) -> jax.Array:
+        return x[..., s : s + 1, :]  # (..., 1, J)
+
+    shape = jnp.broadcast_shapes(t.shape, plan.points[..., :1, :].shape)
+    zero = jnp.zeros(shape, plan.points.dtype)
+    q = jnp.broadcast_to(plan.points[..., :1, :], shape)
+    qd, qdd = zero, zero
+    for s in range(plan.num_segments):
+        active = t >= segment(plan.segment_start_times, s)
+        u = t - segment(plan.anchor_times, s)
+        velocity = segment(plan.anchor_velocities, s)
+        accel = segment(plan.segment_accels, s)
+        q = jnp.where(active, segment(plan.anchor_positions, s) + u * (velocity + 0.5 * accel * u), q)
+        qd = jnp.where(active, velocity + accel * u, qd)
+        qdd = jnp.where(active, accel, qdd)
+    done = t >= plan.duration[..., None, None]
+    q = jnp.where(done, plan.points[..., -1:, :], q)
+    qd = jnp.where(done, 0.0, qd)
+    qdd = jnp.where(done, 0.0, qdd)
+    return Sample(q, qd, qdd)
