@@ -41,7 +41,6 @@ def init(plan: Plan) -> RealtimeState:
     return RealtimeState(jnp.zeros(shape, jnp.int32), jnp.zeros(shape, plan.points.dtype))
 
 
-@jax.jit
 def step(plan: Plan, state: RealtimeState, time: ArrayLike) -> tuple[Sample, RealtimeState]:
     """Reference position, velocity and acceleration at global ``time``.
 
@@ -54,8 +53,13 @@ def step(plan: Plan, state: RealtimeState, time: ArrayLike) -> tuple[Sample, Rea
     Returns:
       ``(Sample of (..., J) arrays, new state)``.
     """
+    # A strongly typed time: a Python float and a float32 array share one compilation.
+    return _step(plan, state, jnp.asarray(time, plan.points.dtype))
+
+
+@jax.jit
+def _step(plan: Plan, state: RealtimeState, time: jax.Array) -> tuple[Sample, RealtimeState]:
     num_segments = plan.num_segments
-    time = jnp.asarray(time, plan.points.dtype)
     time = jnp.broadcast_to(time[..., None], state.segment_start.shape)  # (..., J)
     ends = plan.segment_end_times
 
@@ -112,7 +116,7 @@ def _stream(plan: Plan, control_dt, start_time, num_ticks: int) -> Sample:
     times = jnp.asarray(start_time, dtype) + jnp.arange(num_ticks, dtype=dtype) * jnp.asarray(control_dt, dtype)
 
     def tick(state, time):
-        sample, state = step(plan, state, time)
+        sample, state = _step(plan, state, time)
         return state, sample
 
     _, samples = jax.lax.scan(tick, init(plan), times)

@@ -159,6 +159,11 @@ def _prepare(**arrays):
     """Convert, broadcast and (when concrete) validate the single-segment inputs."""
     dtype = _validate.float_dtype(*arrays.values())
     converted = {k: _validate.as_float_array(v, k, dtype) for k, v in arrays.items()}
+    try:
+        shape = np.broadcast_shapes(*(v.shape for v in converted.values()))
+    except ValueError:
+        shapes = ", ".join(f"{k} {v.shape}" for k, v in converted.items())
+        raise ValueError(f"the arguments do not broadcast together: {shapes}") from None
     if _validate.is_concrete(*converted.values()):
         for name, value in converted.items():
             _validate.check_finite(name, value)
@@ -167,11 +172,6 @@ def _prepare(**arrays):
         if "accel" in converted:
             _validate.check_positive("accel", converted["accel"], "an acceleration magnitude")
             _check_min_accel(converted)
-    try:
-        shape = np.broadcast_shapes(*(v.shape for v in converted.values()))
-    except ValueError:
-        shapes = ", ".join(f"{k} {v.shape}" for k, v in converted.items())
-        raise ValueError(f"the arguments do not broadcast together: {shapes}") from None
     return tuple(jnp.broadcast_to(v, shape) for v in converted.values())
 
 

@@ -1,0 +1,64 @@
+"""The feasibility-preserving parametrization: every parameter gives a valid plan."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+import lspb_jax
+from strategies import plan_inputs
+
+
+@given(plan_inputs(max_joints=6), st.integers(0, 2**31), st.floats(0.1, 8.0))
+def test_any_parameters_give_a_feasible_plan(inputs, seed, spread):
+    points, _, _ = inputs
+    rng = np.random.default_rng(seed)
+    phi = rng.normal(0.0, spread, points.shape[:-2] + (points.shape[-2] - 1,))
+    theta = rng.normal(0.0, spread, points.shape)
+    durations = lspb_jax.durations_from_params(phi.astype(np.float32))
+    accels = lspb_jax.accels_from_params(points.astype(np.float32), durations, theta.astype(np.float32))
+    planned = jax.jit(lspb_jax.plan)(points.astype(np.float32), durations, accels)
+    assert np.all(planned.feasible)
+    assert np.all(np.asarray(planned.linear_times) >= 0)
+    assert np.all(np.asarray(durations) > 0)
+
+
+def test_gradients_through_the_parametrization_are_finite():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-1, 1, (3, 5, 4)).astype(np.float32)
+    points[:, 2] = points[:, 1]  # a zero displacement
+    t = jnp.linspace(0.0, 4.0, 64)
+
+    def cost(phi, theta):
+        durations = lspb_jax.durations_from_params(phi)
+        accels = lspb_jax.accels_from_params(points, durations, theta)
+        s = lspb_jax.evaluate(lspb_jax.plan(points, durations, accels), t)
+        return jnp.mean(jnp.square(s.qdd)) * 1e-3 + jnp.sum(durations)
+
+    phi = jnp.zeros((3, 4))
+    theta = jnp.zeros((3, 5, 4))
+    grads = jax.grad(cost, argnums=(0, 1))(phi, theta)
+    for g in grads:
+        assert np.all(np.isfinite(g))
+    assert np.any(np.asarray(grads[1]) != 0)
+
+
+def test_round_trip(x64):
+    rng = np.random.default_rng(1)
+    for n in (2, 5):
+        points = rng.uniform(-1, 1, (n, 3))
+        durations = rng.uniform(0.5, 1.0, n - 1)
+        np.testing.assert_allclose(
+            lspb_jax.durations_from_params(lspb_jax.durations_to_params(durations)), durations, rtol=1e-12
+        )
+        theta = rng.normal(size=(n, 3))
+        accels = lspb_jax.accels_from_params(points, durations, theta)
+        back = lspb_jax.accels_to_params(points, durations, accels)
+        np.testing.assert_allclose(back, theta, rtol=1e-8, atol=1e-8)
+
+
+def test_bounds_are_tight_for_two_points():
+    # n = 2: the bound is the single-segment minimum itself.
+    bounds = lspb_jax.accel_bounds(np.array([[0.0], [1.0]]), np.array([2.0]))
+    np.testing.assert_allclose(bounds[:, 0], [1.0, 1.0])
