@@ -67,20 +67,25 @@ def _evaluate(plan: Plan, t: jax.Array) -> Sample:
     def segment(x: jax.Array, s: int) -> jax.Array:
         return x[..., s : s + 1, :]  # (..., 1, J)
 
+    # Select the active segment's coefficients (a chain of selects: the later
+    # segment wins), then evaluate one quadratic per sample.
     shape = jnp.broadcast_shapes(t.shape, plan.points[..., :1, :].shape)
-    zero = jnp.zeros(shape, plan.points.dtype)
-    q = jnp.broadcast_to(plan.points[..., :1, :], shape)
-    qd, qdd = zero, zero
+    anchor = jnp.zeros(shape, plan.points.dtype)
+    position = jnp.broadcast_to(plan.points[..., :1, :], shape)
+    velocity = accel = anchor
     for s in range(plan.num_segments):
         active = t >= segment(plan.segment_start_times, s)
-        u = t - segment(plan.anchor_times, s)
-        velocity = segment(plan.anchor_velocities, s)
-        accel = segment(plan.segment_accels, s)
-        q = jnp.where(active, segment(plan.anchor_positions, s) + u * (velocity + 0.5 * accel * u), q)
-        qd = jnp.where(active, velocity + accel * u, qd)
-        qdd = jnp.where(active, accel, qdd)
+        anchor = jnp.where(active, segment(plan.anchor_times, s), anchor)
+        position = jnp.where(active, segment(plan.anchor_positions, s), position)
+        velocity = jnp.where(active, segment(plan.anchor_velocities, s), velocity)
+        accel = jnp.where(active, segment(plan.segment_accels, s), accel)
     done = t >= plan.duration[..., None, None]
-    q = jnp.where(done, plan.points[..., -1:, :], q)
-    qd = jnp.where(done, 0.0, qd)
-    qdd = jnp.where(done, 0.0, qdd)
+    position = jnp.where(done, plan.points[..., -1:, :], position)
+    velocity = jnp.where(done, 0.0, velocity)
+    accel = jnp.where(done, 0.0, accel)
+    # Before 0 (no segment active) and after the end, u multiplies zeros.
+    u = jnp.where(done, 0.0, t - anchor)
+    q = position + u * (velocity + 0.5 * accel * u)
+    qd = velocity + accel * u
+    qdd = accel
     return Sample(q, qd, qdd)

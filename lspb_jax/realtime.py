@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike
 
 from lspb_jax.sample import Sample
@@ -53,8 +54,13 @@ def step(plan: Plan, state: RealtimeState, time: ArrayLike) -> tuple[Sample, Rea
     Returns:
       ``(Sample of (..., J) arrays, new state)``.
     """
-    # A strongly typed time: a Python float and a float32 array share one compilation.
-    return _step(plan, state, jnp.asarray(time, plan.points.dtype))
+    # A strongly typed time, so a Python float and a float32 array share one
+    # compilation; NumPy converts a Python scalar far faster than jnp.asarray.
+    if isinstance(time, jax.Array):
+        time = time.astype(plan.points.dtype)
+    else:
+        time = np.asarray(time, plan.points.dtype)
+    return _step(plan, state, time)
 
 
 @jax.jit
@@ -67,14 +73,11 @@ def _step(plan: Plan, state: RealtimeState, time: jax.Array) -> tuple[Sample, Re
         index = jnp.minimum(index, num_segments - 1)[..., None, :]
         return jnp.take_along_axis(table, index, axis=-2)[..., 0, :]
 
-    def advancing(segment):
-        return (segment < num_segments) & (time >= pick(ends, segment))
-
-    segment = jax.lax.while_loop(
-        lambda segment: jnp.any(advancing(segment)),
-        lambda segment: segment + advancing(segment).astype(segment.dtype),
-        state.segment,
-    )
+    # Advance across every segment that has ended by `time` (one period may skip
+    # several). Ends are non-decreasing, so that is the count of ends <= time; the
+    # max keeps the index from moving back if time jitters backwards.
+    passed = jnp.sum((time[..., None, :] >= ends).astype(jnp.int32), axis=-2)
+    segment = jnp.maximum(state.segment, passed)
     u = time - pick(plan.anchor_times, segment)
     velocity = pick(plan.anchor_velocities, segment)
     accel = pick(plan.segment_accels, segment)
@@ -113,7 +116,9 @@ def stream(
 def _stream(plan: Plan, control_dt, start_time, num_ticks: int) -> Sample:
     dtype = plan.points.dtype
     # Tick times as k * dt (not accumulated), so no rounding builds up.
-    times = jnp.asarray(start_time, dtype) + jnp.arange(num_ticks, dtype=dtype) * jnp.asarray(control_dt, dtype)
+    times = jnp.asarray(start_time, dtype) + jnp.arange(num_ticks, dtype=dtype) * jnp.asarray(
+        control_dt, dtype
+    )
 
     def tick(state, time):
         sample, state = _step(plan, state, time)

@@ -46,7 +46,11 @@ def durations_to_params(durations: ArrayLike, *, min_duration: float = 1e-3) -> 
 
 
 def accel_bounds(
-    points: ArrayLike, durations: ArrayLike, end_accels: ArrayLike | None = None, *, blend_fraction: float = 0.5
+    points: ArrayLike,
+    durations: ArrayLike,
+    end_accels: ArrayLike | None = None,
+    *,
+    blend_fraction: float = 0.5,
 ) -> jax.Array:
     """``(..., n, J)`` sufficient lower bounds on the blend accelerations [rad/s^2].
 
@@ -74,9 +78,15 @@ def accel_bounds(
         end_accels = ends
     end_accels = jnp.broadcast_to(end_accels, ends.shape)
     tolerance = 0.0
-    (_, first_velocity), _ = _end_blend(displacement[..., :1, :], td[..., :1, :], end_accels[..., :1, :], tolerance)
-    (_, last_velocity), _ = _end_blend(displacement[..., -1:, :], td[..., -1:, :], end_accels[..., 1:, :], tolerance)
-    velocities = jnp.concatenate([first_velocity, (displacement / td)[..., 1:-1, :], last_velocity], axis=-2)
+    (_, first_velocity), _ = _end_blend(
+        displacement[..., :1, :], td[..., :1, :], end_accels[..., :1, :], tolerance
+    )
+    (_, last_velocity), _ = _end_blend(
+        displacement[..., -1:, :], td[..., -1:, :], end_accels[..., 1:, :], tolerance
+    )
+    velocities = jnp.concatenate(
+        [first_velocity, (displacement / td)[..., 1:-1, :], last_velocity], axis=-2
+    )
     shorter = jnp.minimum(td[..., 1:, :], td[..., :-1, :])
     interior = jnp.abs(velocities[..., 1:, :] - velocities[..., :-1, :]) / (rho * shorter)
     return jnp.concatenate([ends[..., :1, :], interior, ends[..., 1:, :]], axis=-2)
@@ -133,7 +143,9 @@ def accels_to_params(
     ``bound * (1 + margin) + accel_floor``) map to a large negative parameter.
     """
     points, durations = jnp.asarray(points), jnp.asarray(durations)
-    accels = jnp.broadcast_to(jnp.asarray(accels), jnp.broadcast_shapes(jnp.shape(accels), points.shape))
+    accels = jnp.broadcast_to(
+        jnp.asarray(accels), jnp.broadcast_shapes(jnp.shape(accels), points.shape)
+    )
     if points.shape[-2] == 2:
         bounds = accel_bounds(points, durations)
     else:

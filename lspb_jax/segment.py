@@ -70,9 +70,7 @@ def blend_time(q0: ArrayLike, qf: ArrayLike, tf: ArrayLike, accel: ArrayLike) ->
     return _blend_time(jnp.abs(qf - q0), _safe_duration(tf), jnp.abs(accel))
 
 
-def lspb(
-    q0: ArrayLike, qf: ArrayLike, tf: ArrayLike, accel: ArrayLike, t: ArrayLike
-) -> Sample:
+def lspb(q0: ArrayLike, qf: ArrayLike, tf: ArrayLike, accel: ArrayLike, t: ArrayLike) -> Sample:
     """Position, velocity and acceleration of a single LSPB segment at ``t``.
 
     Before 0 the trajectory holds ``q0``; from ``tf`` on it holds ``qf`` with

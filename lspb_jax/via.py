@@ -115,7 +115,9 @@ class Plan(NamedTuple):
     @property
     def segment_end_times(self) -> jax.Array:
         """(..., S, J) end time of each segment [s] (the last ends at ``duration``)."""
-        end = jnp.broadcast_to(self.duration[..., None, None], self.segment_start_times[..., :1, :].shape)
+        end = jnp.broadcast_to(
+            self.duration[..., None, None], self.segment_start_times[..., :1, :].shape
+        )
         return jnp.concatenate([self.segment_start_times[..., 1:, :], end], axis=-2)
 
     @property
@@ -200,7 +202,9 @@ def _plan(points: jax.Array, durations: jax.Array, accels: jax.Array) -> Plan:
     durations_ok = jnp.isfinite(durations) & (durations > 0)
     accels_ok = jnp.isfinite(accels) & (accels > 0)
     inputs_ok = (
-        jnp.all(points_ok, axis=-2) & jnp.all(accels_ok, axis=-2) & jnp.all(durations_ok, axis=-1)[..., None]
+        jnp.all(points_ok, axis=-2)
+        & jnp.all(accels_ok, axis=-2)
+        & jnp.all(durations_ok, axis=-1)[..., None]
     )
     points = jnp.where(points_ok, points, 0.0)
     durations = jnp.where(durations_ok, durations, 1.0)
@@ -209,11 +213,17 @@ def _plan(points: jax.Array, durations: jax.Array, accels: jax.Array) -> Plan:
     segment_durations = durations[..., :, None]  # (..., n-1, 1)
     displacement = points[..., 1:, :] - points[..., :-1, :]  # (..., n-1, J)
     if points.shape[-2] == 2:
-        velocities, blend_times, roots_ok = _single_segment(displacement, segment_durations, accels, tolerance)
+        velocities, blend_times, roots_ok = _single_segment(
+            displacement, segment_durations, accels, tolerance
+        )
         interior_accels = accels[..., 1:-1, :]
     else:
-        velocities, blend_times, roots_ok = _via_segments(displacement, segment_durations, accels, tolerance)
-        interior_accels = jnp.sign(velocities[..., 1:, :] - velocities[..., :-1, :]) * accels[..., 1:-1, :]
+        velocities, blend_times, roots_ok = _via_segments(
+            displacement, segment_durations, accels, tolerance
+        )
+        interior_accels = (
+            jnp.sign(velocities[..., 1:, :] - velocities[..., :-1, :]) * accels[..., 1:-1, :]
+        )
     blend_accels = jnp.concatenate(
         [
             jnp.sign(displacement[..., :1, :]) * accels[..., :1, :],
@@ -288,13 +298,19 @@ def _single_segment(displacement, duration, accels, tolerance):
 
 def _via_segments(displacement, durations, accels, tolerance):
     """n >= 3: Craig's first, interior and last segments (ERRATA.md)."""
-    first, first_ok = _end_blend(displacement[..., :1, :], durations[..., :1, :], accels[..., :1, :], tolerance)
-    last, last_ok = _end_blend(displacement[..., -1:, :], durations[..., -1:, :], accels[..., -1:, :], tolerance)
+    first, first_ok = _end_blend(
+        displacement[..., :1, :], durations[..., :1, :], accels[..., :1, :], tolerance
+    )
+    last, last_ok = _end_blend(
+        displacement[..., -1:, :], durations[..., -1:, :], accels[..., -1:, :], tolerance
+    )
     (first_time, first_velocity), (last_time, last_velocity) = first, last
     velocities = jnp.concatenate(
         [first_velocity, (displacement / durations)[..., 1:-1, :], last_velocity], axis=-2
     )
-    interior_times = jnp.abs(velocities[..., 1:, :] - velocities[..., :-1, :]) / accels[..., 1:-1, :]
+    interior_times = (
+        jnp.abs(velocities[..., 1:, :] - velocities[..., :-1, :]) / accels[..., 1:-1, :]
+    )
     blend_times = jnp.concatenate([first_time, interior_times, last_time], axis=-2)
     return velocities, blend_times, first_ok & last_ok
 
@@ -405,7 +421,9 @@ def _raise_if_infeasible(result: Plan, accels: jax.Array, originals) -> None:
     for point, segment in ((0, 0), (n - 1, n - 2)):
         d2 = td[..., segment, :] ** 2
         minimum = 2.0 * distance[..., segment, :] / d2
-        bad = (d2 - 2.0 * distance[..., segment, :] / accels[..., point, :] < -tolerance * d2) & ~feasible
+        bad = (
+            d2 - 2.0 * distance[..., segment, :] / accels[..., point, :] < -tolerance * d2
+        ) & ~feasible
         if bad.any():
             raise ValueError(below(point, minimum, segment, bad, " (2|dq|/td**2)"))
     bad = (linear_times < -tolerance * td) & ~feasible[..., None, :]
@@ -424,8 +442,10 @@ def _raise_if_infeasible(result: Plan, accels: jax.Array, originals) -> None:
     # Where one end of the segment is an interior blend, its minimum acceleration
     # given the other end's blend is |dv| / (2 (td - reach of the other blend)).
     hints = []
-    for point, other, other_weight in ((segment + 1, segment, 1.0 if segment == 0 else 0.5),
-                                       (segment, segment + 1, 1.0 if segment + 1 == n - 1 else 0.5)):
+    for point, other, other_weight in (
+        (segment + 1, segment, 1.0 if segment == 0 else 0.5),
+        (segment, segment + 1, 1.0 if segment + 1 == n - 1 else 0.5),
+    ):
         if 0 < point < n - 1:
             room = td[(*b, segment, 0)] - other_weight * blend_times[(*b, other, j)]
             dv = blend_times[(*b, point, j)] * accels[(*b, point, j)]
@@ -435,5 +455,7 @@ def _raise_if_infeasible(result: Plan, accels: jax.Array, originals) -> None:
                     f"{_validate.element('accels', where)} = {accels[where]:.6g} is below the minimum "
                     f"{dv / (2.0 * room):.6g} for segment {segment}->{segment + 1} of joint {j}"
                 )
-    hint = "; " + " or ".join(hints) if hints else "; lengthen the duration or raise the accelerations"
+    hint = (
+        "; " + " or ".join(hints) if hints else "; lengthen the duration or raise the accelerations"
+    )
     raise ValueError(message + hint + note + count)

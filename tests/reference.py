@@ -132,7 +132,9 @@ def plan(points, durations, accels):
     out = np.empty(batch + (joints,), dtype=object)
     for index in np.ndindex(*batch):
         for j in range(joints):
-            out[index + (j,)] = plan_joint(points[index][:, j], durations[index], accels[index][:, j])
+            out[index + (j,)] = plan_joint(
+                points[index][:, j], durations[index], accels[index][:, j]
+            )
     return out, points
 
 

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import strategies as st
-
 import reference
+from hypothesis import strategies as st
 
 BATCH_SHAPES = [(), (1,), (2,), (3, 1, 2)]
 
@@ -25,7 +24,9 @@ def plan_inputs(draw, max_points=8, max_joints=16, batch_shapes=BATCH_SHAPES, fe
     points = rng.uniform(-1.5, 1.5, (*batch, n, joints))
     repeat = rng.random((*batch, n - 1, joints)) < 0.15
     for k in range(1, n):
-        points[..., k, :] = np.where(repeat[..., k - 1, :], points[..., k - 1, :], points[..., k, :])
+        points[..., k, :] = np.where(
+            repeat[..., k - 1, :], points[..., k - 1, :], points[..., k, :]
+        )
     durations = rng.uniform(0.3, 2.0, (*batch, n - 1))
     low, high = (1.05, 20.0) if feasible else (0.2, 5.0)
     factors = np.exp(rng.uniform(np.log(low), np.log(high), (*batch, n, joints)))

@@ -4,9 +4,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference
 
 import lspb_jax
-import reference
 
 
 def random_plan(seed, n, joints):
@@ -53,7 +53,9 @@ def test_gradient_matches_finite_differences(x64, seed, n, joints):
         want = central_difference(f, args, argnum)
         got = np.asarray(grads[argnum])
         assert np.all(np.isfinite(got)), name
-        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6 * (1 + np.abs(want).max()), err_msg=name)
+        np.testing.assert_allclose(
+            got, want, rtol=1e-5, atol=1e-6 * (1 + np.abs(want).max()), err_msg=name
+        )
 
 
 def test_jacfwd_equals_jacrev(x64):
@@ -72,9 +74,19 @@ def test_jacfwd_equals_jacrev(x64):
 
 def edge_cases():
     """Feasible inputs where a denominator, a root or a branch reaches its edge."""
-    yield "zero displacement", [[0.3, 0.0], [0.3, 1.0], [0.3, 1.0], [0.8, 0.5]], [1.0, 1.0, 1.0], 20.0
+    yield (
+        "zero displacement",
+        [[0.3, 0.0], [0.3, 1.0], [0.3, 1.0], [0.8, 0.5]],
+        [1.0, 1.0, 1.0],
+        20.0,
+    )
     # Equally spaced collinear points: equal neighbouring velocities, zero-length blends.
-    yield "equal velocities", [[0.0], [1.0], [2.0], [3.0]], [1.0, 1.0, 1.0], [[10.0], [5.0], [5.0], [10.0]]
+    yield (
+        "equal velocities",
+        [[0.0], [1.0], [2.0], [3.0]],
+        [1.0, 1.0, 1.0],
+        [[10.0], [5.0], [5.0], [10.0]],
+    )
     # n = 2 exactly at the minimum acceleration 4|dq|/td^2 (no linear segment).
     yield "minimum accel", [[0.0, 1.0], [1.0, -1.0]], [2.0], [[1.0, 2.0], [1.0, 2.0]]
     yield "no motion at all", [[0.5], [0.5]], [1.0], 1.0
@@ -87,7 +99,9 @@ def test_gradient_finite_at_edges(name, points, durations, accels):
     planned = lspb_jax.plan(points, durations, accels)
     assert np.all(planned.feasible), name
     # Include every switch time exactly, t = 0 and t = duration.
-    t = jnp.concatenate([planned.segment_start_times.reshape(-1), jnp.array([0.0, planned.duration])])
+    t = jnp.concatenate(
+        [planned.segment_start_times.reshape(-1), jnp.array([0.0, planned.duration])]
+    )
 
     def f(points, durations, accels):
         s = lspb_jax.evaluate(lspb_jax.plan(points, durations, accels), t)

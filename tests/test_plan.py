@@ -4,11 +4,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference
 from hypothesis import given
+from strategies import plan_inputs
 
 import lspb_jax
-import reference
-from strategies import plan_inputs
 
 
 def sample_times(duration, count, seed):
@@ -24,7 +24,9 @@ def test_plan_matches_reference(x64, inputs):
     ref, _ = reference.plan(points, durations, accels)
     assert np.all(planned.feasible)
     np.testing.assert_allclose(planned.blend_times, reference.field(ref, "blend_times"), atol=1e-10)
-    np.testing.assert_allclose(planned.linear_times, reference.field(ref, "linear_times"), atol=1e-10)
+    np.testing.assert_allclose(
+        planned.linear_times, reference.field(ref, "linear_times"), atol=1e-10
+    )
     np.testing.assert_allclose(
         planned.linear_velocities, reference.field(ref, "velocities"), rtol=1e-10, atol=1e-10
     )
@@ -61,7 +63,9 @@ def test_evaluate_matches_reference(x64, inputs):
     np.testing.assert_allclose(got.qd, want[1], atol=1e-8)
     # qdd jumps at switches: compare away from them.
     starts = np.asarray(planned.segment_start_times)
-    gap = np.min(np.abs(t[:, None] - starts[..., None, :, :].reshape(*starts.shape[:-2], 1, -1)), axis=-1)
+    gap = np.min(
+        np.abs(t[:, None] - starts[..., None, :, :].reshape(*starts.shape[:-2], 1, -1)), axis=-1
+    )
     far = (gap > 1e-9)[..., None] & np.ones(want[2].shape, bool)
     np.testing.assert_allclose(np.asarray(got.qdd)[far], want[2][far], atol=1e-9)
 
@@ -71,7 +75,9 @@ def test_float32_matches_reference():
     points = rng.uniform(-1, 1, (4, 6, 12))
     durations = rng.uniform(0.3, 1.5, (4, 5))
     accels = reference.feasible_accels(points, durations, 2.0)
-    planned = lspb_jax.plan(points.astype(np.float32), durations.astype(np.float32), accels.astype(np.float32))
+    planned = lspb_jax.plan(
+        points.astype(np.float32), durations.astype(np.float32), accels.astype(np.float32)
+    )
     assert planned.anchor_positions.dtype == jnp.float32
     t = sample_times(planned.duration, 200, seed=0)
     got = lspb_jax.evaluate(planned, t.astype(np.float32))
@@ -119,7 +125,9 @@ def test_acceleration_bounded_by_given_magnitudes(inputs):
         for j in range(qdd.shape[-1]):
             values = np.unique(qdd[index][:, j])
             choices = np.concatenate([[0.0], accels[index][:, j]]).astype(np.float32)
-            assert np.all(np.min(np.abs(values[:, None] - choices[None]), axis=1) <= 1e-6 * choices.max())
+            assert np.all(
+                np.min(np.abs(values[:, None] - choices[None]), axis=1) <= 1e-6 * choices.max()
+            )
 
 
 @pytest.mark.parametrize("batch", [(), (1,), (3, 1, 2)])
@@ -138,7 +146,9 @@ def test_batch_equals_elementwise(batch):
         for a, b in zip(batched, single, strict=True):
             np.testing.assert_allclose(np.asarray(a)[index], b, atol=1e-6)
     # vmap over the batch gives the same.
-    flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[len(batch):]), (points, durations, accels))
+    flat = jax.tree.map(
+        lambda x: x.reshape(-1, *x.shape[len(batch) :]), (points, durations, accels)
+    )
     vmapped = jax.vmap(lambda p, d, a: lspb_jax.evaluate(lspb_jax.plan(p, d, a), t))(*flat)
     np.testing.assert_allclose(vmapped.q.reshape(batched.q.shape), batched.q, atol=1e-6)
 
@@ -155,7 +165,9 @@ def test_accels_broadcast_forms():
     d = lspb_jax.plan(points, durations, np.full((5, 3), 30.0, np.float32))
     np.testing.assert_array_equal(c.blend_times, d.blend_times)
     # Batch dimensions of accels alone broadcast the plan (a sweep over accelerations).
-    sweep = lspb_jax.plan(points[0], durations[0], np.linspace(20, 40, 7, dtype=np.float32)[:, None, None])
+    sweep = lspb_jax.plan(
+        points[0], durations[0], np.linspace(20, 40, 7, dtype=np.float32)[:, None, None]
+    )
     assert sweep.blend_times.shape == (7, 5, 3)
 
 
@@ -201,7 +213,11 @@ def test_via_known_answer(x64):
 
 
 def test_plan_is_a_pytree_through_scan_and_vmap():
-    planned = lspb_jax.plan(np.zeros((2, 3, 2), np.float32) + np.arange(3, dtype=np.float32)[:, None], np.ones((2, 2), np.float32), 10.0)
+    planned = lspb_jax.plan(
+        np.zeros((2, 3, 2), np.float32) + np.arange(3, dtype=np.float32)[:, None],
+        np.ones((2, 2), np.float32),
+        10.0,
+    )
 
     def body(carry, p):
         return carry + p.duration, p.feasible

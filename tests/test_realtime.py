@@ -1,14 +1,16 @@
 """The real-time generator against evaluate, and its jit behaviour."""
 
+import logging
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import reference
 from hypothesis import given
 from hypothesis import strategies as st
+from strategies import plan_inputs
 
 import lspb_jax
-import reference
-from strategies import plan_inputs
 
 
 @given(plan_inputs(max_joints=12), st.floats(1e-3, 0.3))
@@ -46,7 +48,7 @@ def test_one_period_skips_several_segments():
     np.testing.assert_array_equal(sample.qd, 0.0)
 
 
-def test_step_does_not_recompile():
+def test_step_does_not_recompile(caplog):
     rng = np.random.default_rng(0)
     points = rng.uniform(-1, 1, (5, 12)).astype(np.float32)
     durations = np.full(4, 0.5, np.float32)
@@ -54,12 +56,14 @@ def test_step_does_not_recompile():
     planned = lspb_jax.plan(points, durations, accels)
     state = lspb_jax.realtime_init(planned)
     state = lspb_jax.realtime_step(planned, state, 0.001)[1]
-    before = lspb_jax.realtime._step._cache_size()
-    for k in range(2, 50):
-        _, state = lspb_jax.realtime_step(planned, state, jnp.float32(k * 0.001))
-    other = lspb_jax.plan(points + 0.1, durations, accels)  # same shapes, new values
-    lspb_jax.realtime_step(other, lspb_jax.realtime_init(other), 0.3)
-    assert lspb_jax.realtime._step._cache_size() == before
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
+        for k in range(2, 30):  # Python floats, NumPy and JAX scalars alike
+            time = [k * 0.001, np.float32(k * 0.001), jnp.float32(k * 0.001)][k % 3]
+            _, state = lspb_jax.realtime_step(planned, state, time)
+        other = lspb_jax.plan(points + 0.1, durations, accels)  # same shapes, new values
+        lspb_jax.realtime_step(other, lspb_jax.realtime_init(other), 0.3)
+    compiles = [r.getMessage() for r in caplog.records if "Compiling jit(_step)" in r.getMessage()]
+    assert compiles == []
 
 
 def test_before_start_holds_first_point():
@@ -74,10 +78,14 @@ def test_batched_step_under_vmap():
     rng = np.random.default_rng(5)
     points = rng.uniform(-1, 1, (6, 3, 4)).astype(np.float32)
     durations = rng.uniform(0.3, 0.6, (6, 2)).astype(np.float32)
-    planned = lspb_jax.plan(points, durations, reference.feasible_accels(points, durations, 3.0).astype(np.float32))
+    planned = lspb_jax.plan(
+        points, durations, reference.feasible_accels(points, durations, 3.0).astype(np.float32)
+    )
     times = rng.uniform(0, 1.5, 6).astype(np.float32)
     batched, _ = lspb_jax.realtime_step(planned, lspb_jax.realtime_init(planned), times)
-    vmapped, _ = jax.vmap(lambda p, t: lspb_jax.realtime_step(p, lspb_jax.realtime_init(p), t))(planned, times)
+    vmapped, _ = jax.vmap(lambda p, t: lspb_jax.realtime_step(p, lspb_jax.realtime_init(p), t))(
+        planned, times
+    )
     np.testing.assert_array_equal(batched.q, vmapped.q)
     want = jax.vmap(lspb_jax.evaluate)(planned, times)
     np.testing.assert_allclose(batched.q, want.q, atol=1e-6)

@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
+from strategies import plan_inputs
 
 import lspb_jax
-from strategies import plan_inputs
 
 
 @given(plan_inputs(max_joints=6), st.integers(0, 2**31), st.floats(0.1, 8.0))
@@ -17,7 +17,9 @@ def test_any_parameters_give_a_feasible_plan(inputs, seed, spread):
     phi = rng.normal(0.0, spread, points.shape[:-2] + (points.shape[-2] - 1,))
     theta = rng.normal(0.0, spread, points.shape)
     durations = lspb_jax.durations_from_params(phi.astype(np.float32))
-    accels = lspb_jax.accels_from_params(points.astype(np.float32), durations, theta.astype(np.float32))
+    accels = lspb_jax.accels_from_params(
+        points.astype(np.float32), durations, theta.astype(np.float32)
+    )
     planned = jax.jit(lspb_jax.plan)(points.astype(np.float32), durations, accels)
     assert np.all(planned.feasible)
     assert np.all(np.asarray(planned.linear_times) >= 0)
@@ -50,7 +52,9 @@ def test_round_trip(x64):
         points = rng.uniform(-1, 1, (n, 3))
         durations = rng.uniform(0.5, 1.0, n - 1)
         np.testing.assert_allclose(
-            lspb_jax.durations_from_params(lspb_jax.durations_to_params(durations)), durations, rtol=1e-12
+            lspb_jax.durations_from_params(lspb_jax.durations_to_params(durations)),
+            durations,
+            rtol=1e-12,
         )
         theta = rng.normal(size=(n, 3))
         accels = lspb_jax.accels_from_params(points, durations, theta)

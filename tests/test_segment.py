@@ -37,7 +37,10 @@ def test_known_answers():
 
 
 @given(
-    q0=st.floats(-3, 3), dq=st.floats(-3, 3), tf=st.floats(0.05, 10), factor=st.floats(1, 50),
+    q0=st.floats(-3, 3),
+    dq=st.floats(-3, 3),
+    tf=st.floats(0.05, 10),
+    factor=st.floats(1, 50),
     seed=st.integers(0, 1000),
 )
 def test_matches_reference(x64, q0, dq, tf, factor, seed):

@@ -1,0 +1,64 @@
+"""Per-tick latency of the real-time generator for one 12-joint hand (n = 5).
+
+Two figures: a jitted ``lspb_jax.realtime_step`` called once per tick from
+Python, as a controller loop would (dispatch included), and the amortized
+cost per tick inside ``lspb_jax.realtime_stream`` (one ``lax.scan``).
+
+    python benchmarks/bench_realtime.py [--ticks 5000] [--smoke]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(__file__))
+import bench_evaluate  # noqa: E402
+
+import lspb_jax  # noqa: E402
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--ticks", type=int, default=5000)
+    parser.add_argument("--smoke", action="store_true")
+    args = parser.parse_args(argv)
+    ticks = 50 if args.smoke else args.ticks
+    points, durations, accels = bench_evaluate.make_plan(1, 5, 12)
+    planned = lspb_jax.plan(points[0], durations[0], accels[0])
+    dt = float(planned.duration) / ticks
+    state = lspb_jax.realtime_init(planned)
+    sample, state = lspb_jax.realtime_step(planned, state, 0.0)  # compile
+    latencies = np.empty(ticks)
+    state = lspb_jax.realtime_init(planned)
+    for k in range(ticks):
+        start = time.perf_counter()
+        sample, state = lspb_jax.realtime_step(planned, state, k * dt)
+        jax.block_until_ready(sample)
+        latencies[k] = time.perf_counter() - start
+    jax.block_until_ready(lspb_jax.realtime_stream(planned, dt, ticks))
+    start = time.perf_counter()
+    jax.block_until_ready(lspb_jax.realtime_stream(planned, dt, ticks))
+    scan_s = time.perf_counter() - start
+    print(
+        f"# real-time step, one 12-joint hand, n=5, {ticks} ticks, jax {jax.__version__} on "
+        f"{jax.devices()[0].platform}, {os.cpu_count()} cores"
+    )
+    print("| path | median [us] | p99 [us] | max [us] |")
+    print("|---|---|---|---|")
+    p50, p99, pmax = np.percentile(latencies, [50, 99, 100]) * 1e6
+    print(
+        f"| jitted realtime_step, called per tick from Python | {p50:.1f} | {p99:.1f} | {pmax:.1f} |"
+    )
+    print(
+        f"| realtime_stream (lax.scan), amortized per tick | {scan_s / ticks * 1e6:.2f} | - | - |"
+    )
+
+
+if __name__ == "__main__":
+    main()
