@@ -48,7 +48,7 @@ import numpy as np
 from jax.experimental import checkify
 from jax.typing import ArrayLike
 
-from lspb_jax import _numerics, _validate
+from lspb_jax import _diagnose, _numerics, _validate
 
 
 class Plan(NamedTuple):
@@ -89,6 +89,8 @@ class Plan(NamedTuple):
     """(..., S, J) position at the anchor time [rad]."""
     anchor_velocities: jax.Array
     """(..., S, J) velocity at the anchor time [rad/s]."""
+    initial_velocity: jax.Array
+    """(..., J) velocity at t = 0 [rad/s] (zero unless planned from a moving state)."""
 
     @property
     def num_points(self) -> int:
@@ -138,7 +140,15 @@ class Plan(NamedTuple):
         return self.anchor_positions + u * (self.anchor_velocities + 0.5 * self.segment_accels * u)
 
 
-def plan(points: ArrayLike, durations: ArrayLike, accels: ArrayLike) -> Plan:
+def plan(
+    points: ArrayLike,
+    durations: ArrayLike,
+    accels: ArrayLike,
+    *,
+    initial_velocity: ArrayLike | None = None,
+    exact: bool | tuple[bool, ...] | None = None,
+    pass_fraction: float = 0.25,
+) -> Plan:
     """Plan LSPB trajectories through via points (Craig's method).
 
     Args:
@@ -148,8 +158,20 @@ def plan(points: ArrayLike, durations: ArrayLike, accels: ArrayLike) -> Plan:
       accels: blend acceleration magnitudes [rad/s^2], positive, broadcastable
         to (..., n, J): for example a scalar, (n, 1) per point, or (..., n, J).
         The sign of each blend's acceleration follows the motion.
+      initial_velocity: (..., J) velocity at t = 0 [rad/s], for re-planning
+        from a moving state (the ``qd`` of the running plan at the switch);
+        the first blend takes the joint from it to the first linear velocity.
+        Default: at rest.
+      exact: make the trajectory pass exactly through interior via points at
+        their nominal times: ``True`` for all interior points, or a static
+        tuple of ``n`` bools. Each such point gets two pseudo via points
+        around it (see :func:`lspb_jax.exact_via_points`), so the plan has
+        more points than given.
+      pass_fraction: for ``exact``: how far the pseudo points sit from the
+        via point, as a fraction of the shorter neighbouring duration, in
+        ``(0, 0.5)``.
 
-    The batch shapes ``...`` of the three arguments broadcast together.
+    The batch shapes ``...`` of the arguments broadcast together.
 
     Returns:
       A :class:`Plan`. Evaluate it with :func:`lspb_jax.evaluate` or the
@@ -165,15 +187,25 @@ def plan(points: ArrayLike, durations: ArrayLike, accels: ArrayLike) -> Plan:
         meaningless), and other batch elements are unaffected. For errors from
         traced code use :func:`plan_checked`.
     """
-    points, durations, accels, originals = _prepare(points, durations, accels)
-    result = _plan(points, durations, accels)
-    if _validate.is_concrete(points, durations, accels):
-        _raise_if_infeasible(result, accels, originals)
+    points, durations, accels, initial_velocity, originals = _prepare(
+        points, durations, accels, initial_velocity
+    )
+    context = ""
+    if exact is not None and exact is not False:
+        from lspb_jax.exact import exact_via_points
+
+        points, durations, accels = exact_via_points(
+            points, durations, accels, exact, pass_fraction=pass_fraction
+        )
+        context = "; indices count the pseudo via points that exact= inserted"
+    result = _plan(points, durations, accels, initial_velocity)
+    if _validate.is_concrete(points, durations, accels, initial_velocity):
+        _diagnose.raise_if_infeasible(result, accels, originals, context)
     return result
 
 
-def _plan_with_check(points, durations, accels) -> Plan:
-    result = plan(points, durations, accels)
+def _plan_with_check(points, durations, accels, **options) -> Plan:
+    result = plan(points, durations, accels, **options)
     infeasible = ~result.feasible
     checkify.check(
         ~jnp.any(infeasible),
@@ -194,41 +226,46 @@ accels)``); call ``error.throw()`` to raise when some joint is infeasible.
 
 
 @jax.jit
-def _plan(points: jax.Array, durations: jax.Array, accels: jax.Array) -> Plan:
-    """The planner on broadcast inputs: points/accels (..., n, J), durations (..., n-1)."""
+def _plan(
+    points: jax.Array, durations: jax.Array, accels: jax.Array, initial_velocity: jax.Array | None
+) -> Plan:
+    """The planner on broadcast inputs: points/accels (..., n, J), durations (..., n-1),
+    initial_velocity (..., J) or None (at rest)."""
     tolerance = _numerics.TOLERANCE_ULPS * _numerics.eps(points.dtype)
+    moving = initial_velocity is not None
+    if not moving:
+        initial_velocity = jnp.zeros_like(points[..., 0, :])
     # Invalid values can only arrive here under jit; flag them, compute on stand-ins.
     points_ok = jnp.isfinite(points)
     durations_ok = jnp.isfinite(durations) & (durations > 0)
     accels_ok = jnp.isfinite(accels) & (accels > 0)
+    velocity_ok = jnp.isfinite(initial_velocity)
     inputs_ok = (
         jnp.all(points_ok, axis=-2)
         & jnp.all(accels_ok, axis=-2)
         & jnp.all(durations_ok, axis=-1)[..., None]
+        & velocity_ok
     )
     points = jnp.where(points_ok, points, 0.0)
     durations = jnp.where(durations_ok, durations, 1.0)
     accels = jnp.where(accels_ok, accels, 1.0)
+    initial_velocity = jnp.where(velocity_ok, initial_velocity, 0.0)
+    v0 = initial_velocity[..., None, :]  # (..., 1, J)
 
     segment_durations = durations[..., :, None]  # (..., n-1, 1)
     displacement = points[..., 1:, :] - points[..., :-1, :]  # (..., n-1, J)
-    if points.shape[-2] == 2:
-        velocities, blend_times, roots_ok = _single_segment(
-            displacement, segment_durations, accels, tolerance
-        )
-        interior_accels = accels[..., 1:-1, :]
+    if points.shape[-2] == 2 and moving:
+        solved = _single_segment_moving(displacement, segment_durations, accels, v0, tolerance)
+    elif points.shape[-2] == 2:
+        solved = _single_segment(displacement, segment_durations, accels, tolerance)
     else:
-        velocities, blend_times, roots_ok = _via_segments(
-            displacement, segment_durations, accels, tolerance
-        )
-        interior_accels = (
-            jnp.sign(velocities[..., 1:, :] - velocities[..., :-1, :]) * accels[..., 1:-1, :]
-        )
+        solved = _via_segments(displacement, segment_durations, accels, v0, tolerance)
+    velocities, blend_times, roots_ok, start_sign, end_sign = solved
     blend_accels = jnp.concatenate(
         [
-            jnp.sign(displacement[..., :1, :]) * accels[..., :1, :],
-            interior_accels,
-            -jnp.sign(displacement[..., -1:, :]) * accels[..., -1:, :],
+            start_sign * accels[..., :1, :],
+            jnp.sign(velocities[..., 1:, :] - velocities[..., :-1, :]) * accels[..., 1:-1, :],
+            end_sign * accels[..., -1:, :],
         ],
         axis=-2,
     )
@@ -248,17 +285,29 @@ def _plan(points: jax.Array, durations: jax.Array, accels: jax.Array) -> Plan:
     )[..., :, None]  # (..., n, 1)
     blend_starts = jnp.broadcast_to(via_times - reach_before, blend_times.shape)
     linear_starts = (via_times + reach_after)[..., :-1, :]
-    # Blends are anchored at their start, on the incoming line; the last blend at
-    # the end point, where it is exact.
-    incoming = jnp.concatenate([jnp.zeros_like(velocities[..., :1, :]), velocities], axis=-2)
+    # Interior blends are anchored at their start, on the incoming line (which
+    # passes through the via point at its time); blend 0 at (0, q_0, v_0); the
+    # last blend at the end point, where it is exact.
+    incoming = jnp.concatenate([v0, velocities], axis=-2)
     end_time = jnp.broadcast_to(via_times[..., -1:, :], zero.shape)
     blend_anchor_times = jnp.concatenate([blend_starts[..., :-1, :], end_time], axis=-2)
     blend_anchor_positions = jnp.concatenate(
-        [(points - 0.5 * incoming * blend_times)[..., :-1, :], points[..., -1:, :]], axis=-2
+        [
+            points[..., :1, :],
+            (points - 0.5 * incoming * blend_times)[..., 1:-1, :],
+            points[..., -1:, :],
+        ],
+        axis=-2,
     )
     blend_anchor_velocities = jnp.concatenate([incoming[..., :-1, :], zero], axis=-2)
-    # Linear segments are anchored at their start, the end of the previous blend.
-    linear_anchor_positions = points[..., :-1, :] + 0.5 * velocities * blend_times[..., :-1, :]
+    # Linear segments are anchored at their start, the end of the previous blend
+    # (the first one also carries the distance covered at the initial velocity).
+    start_drift = jnp.concatenate(
+        [v0 * blend_times[..., :1, :], jnp.zeros_like(velocities[..., 1:, :])], axis=-2
+    )
+    linear_anchor_positions = (
+        points[..., :-1, :] + 0.5 * (velocities * blend_times[..., :-1, :] + start_drift)
+    )
 
     return Plan(
         points=points,
@@ -274,11 +323,12 @@ def _plan(points: jax.Array, durations: jax.Array, accels: jax.Array) -> Plan:
         anchor_times=_interleave(blend_anchor_times, linear_starts),
         anchor_positions=_interleave(blend_anchor_positions, linear_anchor_positions),
         anchor_velocities=_interleave(blend_anchor_velocities, velocities),
+        initial_velocity=initial_velocity,
     )
 
 
 def _single_segment(displacement, duration, accels, tolerance):
-    """n = 2: the (possibly asymmetric) single-segment solution.
+    """n = 2 from rest: the (possibly asymmetric) single-segment solution.
 
     The plateau speed v solves c v^2 - td v + |dq| = 0 with
     c = 1/(2|a_0|) + 1/(2|a_1|); the smaller root, rationalized as
@@ -293,26 +343,70 @@ def _single_segment(displacement, duration, accels, tolerance):
     speed = 2.0 * distance / (duration + _numerics.safe_sqrt(discriminant))
     blend_times = jnp.concatenate([speed / start, speed / end], axis=-2)
     roots_ok = discriminant[..., 0, :] >= -tolerance * jnp.square(duration[..., 0, :])
-    return jnp.sign(displacement) * speed, blend_times, roots_ok
+    direction = jnp.sign(displacement)
+    return direction * speed, blend_times, roots_ok, direction, -direction
 
 
-def _via_segments(displacement, durations, accels, tolerance):
-    """n >= 3: Craig's first, interior and last segments (ERRATA.md)."""
-    first, first_ok = _end_blend(
-        displacement[..., :1, :], durations[..., :1, :], accels[..., :1, :], tolerance
-    )
+def _single_segment_moving(displacement, duration, accels, v0, tolerance):
+    """n = 2 from initial velocity v0: blend v0 -> v, cruise at v, blend v -> 0.
+
+    The cruise velocity solves f(v) = dq with
+    f(v) = v td - (v - v0)|v - v0| / (2|a_0|) - v|v| / (2|a_1|),
+    whose slope f'(v) is the linear time, so on the feasible set f increases
+    and the root is unique. For each sign pattern (s1, s2) of (v - v0, v) f
+    is a quadratic A v^2 + B v + C = 0 with A = -(s1/(2|a_0|) + s2/(2|a_1|)),
+    B = td + s1 v0/|a_0|, C = -s1 v0^2/(2|a_0|) - dq; its root with
+    f' = +sqrt(B^2 - 4AC) >= 0 is v = -2C / (B + sqrt(B^2 - 4AC)). The
+    candidate whose signs are consistent is the solution.
+    """
+    start, end = accels[..., :1, :], accels[..., 1:, :]
+    scale = jnp.abs(v0) + jnp.abs(displacement) / duration + _numerics.eps(duration.dtype)
+    velocity = jnp.zeros_like(displacement)
+    found = jnp.zeros(displacement.shape, bool)
+    for s1, s2 in ((1.0, 1.0), (-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0)):
+        a = -(s1 * 0.5 / start + s2 * 0.5 / end)
+        b = duration + s1 * v0 / start
+        c = -s1 * 0.5 * jnp.square(v0) / start - displacement
+        discriminant = jnp.square(b) - 4.0 * a * c
+        denominator = b + _numerics.safe_sqrt(discriminant)
+        candidate = _numerics.safe_divide(-2.0 * c, denominator)
+        consistent = (
+            (discriminant >= -tolerance * jnp.square(b))
+            & (denominator > 0)
+            & (s1 * (candidate - v0) >= -tolerance * scale)
+            & (s2 * candidate >= -tolerance * scale)
+        )
+        take = consistent & ~found
+        velocity = jnp.where(take, candidate, velocity)
+        found = found | consistent
+    change = velocity - v0
+    blend_times = jnp.concatenate([jnp.abs(change) / start, jnp.abs(velocity) / end], axis=-2)
+    return velocity, blend_times, found[..., 0, :], jnp.sign(change), -jnp.sign(velocity)
+
+
+def _via_segments(displacement, durations, accels, v0, tolerance):
+    """n >= 3: Craig's first, interior and last segments (ERRATA.md).
+
+    From an initial velocity v0 the first blend takes v0 to v_01; coasting at
+    v0 covers v0 td_0, so the first-segment formulas apply to the remaining
+    displacement dq - v0 td_0, and v_01 = v0 + (dq - v0 td_0) / (td_0 - t_0/2).
+    """
+    first_displacement = displacement[..., :1, :] - v0 * durations[..., :1, :]
+    first, first_ok = _end_blend(first_displacement, durations[..., :1, :], accels[..., :1, :], tolerance)
     last, last_ok = _end_blend(
         displacement[..., -1:, :], durations[..., -1:, :], accels[..., -1:, :], tolerance
     )
     (first_time, first_velocity), (last_time, last_velocity) = first, last
     velocities = jnp.concatenate(
-        [first_velocity, (displacement / durations)[..., 1:-1, :], last_velocity], axis=-2
+        [v0 + first_velocity, (displacement / durations)[..., 1:-1, :], last_velocity], axis=-2
     )
     interior_times = (
         jnp.abs(velocities[..., 1:, :] - velocities[..., :-1, :]) / accels[..., 1:-1, :]
     )
     blend_times = jnp.concatenate([first_time, interior_times, last_time], axis=-2)
-    return velocities, blend_times, first_ok & last_ok
+    start_sign = jnp.sign(first_displacement)
+    end_sign = -jnp.sign(displacement[..., -1:, :])
+    return velocities, blend_times, first_ok & last_ok, start_sign, end_sign
 
 
 def _end_blend(displacement, duration, accel, tolerance):
@@ -337,12 +431,15 @@ def _interleave(blends: jax.Array, lines: jax.Array) -> jax.Array:
     return jnp.concatenate([pairs, blends[..., -1:, :]], axis=-2)
 
 
-def _prepare(points, durations, accels):
+def _prepare(points, durations, accels, initial_velocity=None):
     """Check structure (always) and values (when concrete); broadcast to full shapes."""
-    dtype = _validate.float_dtype(points, durations, accels)
+    given = [x for x in (points, durations, accels, initial_velocity) if x is not None]
+    dtype = _validate.float_dtype(*given)
     points = _validate.as_float_array(points, "points", dtype)
     durations = _validate.as_float_array(durations, "durations", dtype)
     accels = _validate.as_float_array(accels, "accels", dtype)
+    if initial_velocity is not None:
+        initial_velocity = _validate.as_float_array(initial_velocity, "initial_velocity", dtype)
     if points.ndim < 2 or points.shape[-2] < 2:
         raise ValueError(
             f"points must have shape (..., n, J) with n >= 2 via points; got shape {points.shape}"
@@ -356,10 +453,14 @@ def _prepare(points, durations, accels):
     try:
         np.broadcast_shapes(accels.shape[-2:], (n, joints))
         batch = np.broadcast_shapes(points.shape[:-2], durations.shape[:-1], accels.shape[:-2])
+        if initial_velocity is not None:
+            np.broadcast_shapes(initial_velocity.shape[-1:], (joints,))
+            batch = np.broadcast_shapes(batch, initial_velocity.shape[:-1])
     except ValueError:
+        velocity = "" if initial_velocity is None else f", initial_velocity {initial_velocity.shape} = (..., J)"
         raise ValueError(
-            f"points {points.shape} = (..., n, J), durations {durations.shape} = (..., n-1) and "
-            f"accels {accels.shape} (broadcastable to (..., n, J)) have batch shapes that do not "
+            f"points {points.shape} = (..., n, J), durations {durations.shape} = (..., n-1), "
+            f"accels {accels.shape} (broadcastable to (..., n, J)){velocity}: batch shapes that do not "
             "broadcast together"
         ) from None
     originals = {"points": points.shape, "durations": durations.shape, "accels": accels.shape}
@@ -368,94 +469,15 @@ def _prepare(points, durations, accels):
             _validate.check_finite(name, value)
         _validate.check_positive("durations", durations, "a segment duration")
         _validate.check_positive("accels", accels, "an acceleration magnitude")
+        if initial_velocity is not None:
+            _validate.check_finite("initial_velocity", initial_velocity)
     full = (*batch, n, joints)
+    if initial_velocity is not None:
+        initial_velocity = jnp.broadcast_to(initial_velocity, (*batch, joints))
     return (
         jnp.broadcast_to(points, full),
         jnp.broadcast_to(durations, (*batch, n - 1)),
         jnp.broadcast_to(accels, full),
+        initial_velocity,
         originals,
     )
-
-
-def _raise_if_infeasible(result: Plan, accels: jax.Array, originals) -> None:
-    """Eager path: explain the first infeasible joint, with its index and bound."""
-    feasible = np.asarray(result.feasible)
-    if feasible.all():
-        return
-    note = "" if originals["accels"] == accels.shape else " (index after broadcasting)"
-    points = np.asarray(result.points, dtype=np.float64)
-    durations = np.asarray(result.durations, dtype=np.float64)
-    accels = np.asarray(accels, dtype=np.float64)
-    blend_times = np.asarray(result.blend_times, dtype=np.float64)
-    linear_times = np.asarray(result.linear_times, dtype=np.float64)
-    tolerance = _numerics.TOLERANCE_ULPS * _numerics.eps(result.points.dtype)
-    n = points.shape[-2]
-    distance = np.abs(np.diff(points, axis=-2))  # (..., n-1, J)
-    td = durations[..., :, None]
-    count = f" ({int((~feasible).sum())} infeasible joint(s) in all)"
-
-    def below(point: int, minimum: np.ndarray, segment: int, mask: np.ndarray, how: str):
-        index = _validate.first_index(mask)
-        b, j = index[:-1], index[-1]
-        where = (*b, point, j)
-        return (
-            f"{_validate.element('accels', where)} = {accels[where]:.6g} is below the minimum "
-            f"{minimum[(*b, j)]:.6g} for segment {segment}->{segment + 1} of joint {j}{how}{note}"
-            f"{count}"
-        )
-
-    if n == 2:
-        a0, a1 = accels[..., 0, :], accels[..., 1, :]
-        d2 = td[..., 0, :] ** 2
-        bad = d2 - 2.0 * distance[..., 0, :] * (1 / a0 + 1 / a1) < -tolerance * d2
-        # With equal accelerations the bound is 4|dq|/td^2; otherwise the start
-        # acceleration's bound given the end one.
-        symmetric = 4.0 * distance[..., 0, :] / d2
-        with np.errstate(divide="ignore"):
-            slack = d2 / (2.0 * distance[..., 0, :]) - 1.0 / a1
-            given = np.where(slack > 0, 1.0 / np.where(slack > 0, slack, 1.0), np.inf)
-        minimum = np.where(a0 == a1, symmetric, given)
-        how = np.where(a0 == a1, "", " given the end acceleration")
-        index = _validate.first_index(bad)
-        raise ValueError(below(0, minimum, 0, bad, str(how[index])))
-    for point, segment in ((0, 0), (n - 1, n - 2)):
-        d2 = td[..., segment, :] ** 2
-        minimum = 2.0 * distance[..., segment, :] / d2
-        bad = (
-            d2 - 2.0 * distance[..., segment, :] / accels[..., point, :] < -tolerance * d2
-        ) & ~feasible
-        if bad.any():
-            raise ValueError(below(point, minimum, segment, bad, " (2|dq|/td**2)"))
-    bad = (linear_times < -tolerance * td) & ~feasible[..., None, :]
-    index = _validate.first_index(bad)
-    if index is None:  # invalid inputs are refused before planning; keep a safe message
-        raise ValueError(f"lspb_jax.plan: infeasible joint at {_validate.first_index(~feasible)}")
-    *b, segment, j = index
-    b = tuple(b)
-    needed = td[(*b, segment, 0)] - linear_times[index]
-    message = (
-        f"the blends at points {segment} and {segment + 1} overlap on segment {segment}->"
-        f"{segment + 1} of joint {j}: they need {needed:.6g} s but "
-        f"{_validate.element('durations', (*b, segment))} = {td[(*b, segment, 0)]:.6g} s "
-        f"(linear time {linear_times[index]:.6g} s < 0)"
-    )
-    # Where one end of the segment is an interior blend, its minimum acceleration
-    # given the other end's blend is |dv| / (2 (td - reach of the other blend)).
-    hints = []
-    for point, other, other_weight in (
-        (segment + 1, segment, 1.0 if segment == 0 else 0.5),
-        (segment, segment + 1, 1.0 if segment + 1 == n - 1 else 0.5),
-    ):
-        if 0 < point < n - 1:
-            room = td[(*b, segment, 0)] - other_weight * blend_times[(*b, other, j)]
-            dv = blend_times[(*b, point, j)] * accels[(*b, point, j)]
-            if room > 0:
-                where = (*b, point, j)
-                hints.append(
-                    f"{_validate.element('accels', where)} = {accels[where]:.6g} is below the minimum "
-                    f"{dv / (2.0 * room):.6g} for segment {segment}->{segment + 1} of joint {j}"
-                )
-    hint = (
-        "; " + " or ".join(hints) if hints else "; lengthen the duration or raise the accelerations"
-    )
-    raise ValueError(message + hint + note + count)

@@ -1,0 +1,110 @@
+"""Eager explanations of infeasible plans: which argument, which index, which bound."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lspb_jax import _numerics, _validate
+
+
+def raise_if_infeasible(result, accels, originals, context: str = "") -> None:
+    """Eager path: explain the first infeasible joint, with its index and bound."""
+    feasible = np.asarray(result.feasible)
+    if feasible.all():
+        return
+    note = "" if originals["accels"] == accels.shape else " (index after broadcasting)"
+    points = np.asarray(result.points, dtype=np.float64)
+    durations = np.asarray(result.durations, dtype=np.float64)
+    accels = np.asarray(accels, dtype=np.float64)
+    blend_times = np.asarray(result.blend_times, dtype=np.float64)
+    linear_times = np.asarray(result.linear_times, dtype=np.float64)
+    tolerance = _numerics.TOLERANCE_ULPS * _numerics.eps(result.points.dtype)
+    n = points.shape[-2]
+    td = durations[..., :, None]
+    displacement = np.diff(points, axis=-2)  # (..., n-1, J)
+    # From a moving start, the first segment's formulas see dq - v0 td.
+    v0 = np.asarray(result.initial_velocity, dtype=np.float64)
+    displacement[..., 0, :] -= v0 * td[..., 0, :]
+    distance = np.abs(displacement)
+    moving = bool(np.any(v0 != 0))
+    count = f" ({int((~feasible).sum())} infeasible joint(s) in all){context}"
+
+    def below(point: int, minimum: np.ndarray, segment: int, mask: np.ndarray, how: str):
+        index = _validate.first_index(mask)
+        b, j = index[:-1], index[-1]
+        where = (*b, point, j)
+        return (
+            f"{_validate.element('accels', where)} = {accels[where]:.6g} is below the minimum "
+            f"{minimum[(*b, j)]:.6g} for segment {segment}->{segment + 1} of joint {j}{how}{note}"
+            f"{count}"
+        )
+
+    if n == 2 and moving:
+        index = _validate.first_index(~feasible)
+        raise ValueError(
+            f"no single segment from initial_velocity[{_validate.format_index(index)}] = "
+            f"{v0[index]:.6g} reaches points[{_validate.format_index((*index[:-1], 1, index[-1]))}] "
+            f"in durations[{_validate.format_index((*index[:-1], 0))}] = {td[(*index[:-1], 0, 0)]:.6g} s "
+            f"with accels {accels[(*index[:-1], 0, index[-1])]:.6g} and "
+            f"{accels[(*index[:-1], 1, index[-1])]:.6g}: raise the accelerations or the duration{count}"
+        )
+    if n == 2:
+        a0, a1 = accels[..., 0, :], accels[..., 1, :]
+        d2 = td[..., 0, :] ** 2
+        bad = d2 - 2.0 * distance[..., 0, :] * (1 / a0 + 1 / a1) < -tolerance * d2
+        # With equal accelerations the bound is 4|dq|/td^2; otherwise the start
+        # acceleration's bound given the end one.
+        symmetric = 4.0 * distance[..., 0, :] / d2
+        with np.errstate(divide="ignore"):
+            slack = d2 / (2.0 * distance[..., 0, :]) - 1.0 / a1
+            given = np.where(slack > 0, 1.0 / np.where(slack > 0, slack, 1.0), np.inf)
+        use_given = (a0 != a1) & np.isfinite(given)
+        minimum = np.where(use_given, given, symmetric)
+        how = np.where(
+            use_given,
+            " given the end acceleration",
+            np.where(a0 == a1, "", " (the minimum for equal magnitudes; the end one is too small for any start)"),
+        )
+        index = _validate.first_index(bad)
+        raise ValueError(below(0, minimum, 0, bad, str(how[index])))
+    for point, segment in ((0, 0), (n - 1, n - 2)):
+        d2 = td[..., segment, :] ** 2
+        minimum = 2.0 * distance[..., segment, :] / d2
+        bad = (
+            d2 - 2.0 * distance[..., segment, :] / accels[..., point, :] < -tolerance * d2
+        ) & ~feasible
+        if bad.any():
+            raise ValueError(below(point, minimum, segment, bad, " (2|dq|/td**2)"))
+    bad = (linear_times < -tolerance * td) & ~feasible[..., None, :]
+    index = _validate.first_index(bad)
+    if index is None:  # invalid inputs are refused before planning; keep a safe message
+        raise ValueError(f"lspb_jax.plan: infeasible joint at {_validate.first_index(~feasible)}")
+    *b, segment, j = index
+    b = tuple(b)
+    needed = td[(*b, segment, 0)] - linear_times[index]
+    message = (
+        f"the blends at points {segment} and {segment + 1} overlap on segment {segment}->"
+        f"{segment + 1} of joint {j}: they need {needed:.6g} s but "
+        f"{_validate.element('durations', (*b, segment))} = {td[(*b, segment, 0)]:.6g} s "
+        f"(linear time {linear_times[index]:.6g} s < 0)"
+    )
+    # Where one end of the segment is an interior blend, its minimum acceleration
+    # given the other end's blend is |dv| / (2 (td - reach of the other blend)).
+    hints = []
+    for point, other, other_weight in (
+        (segment + 1, segment, 1.0 if segment == 0 else 0.5),
+        (segment, segment + 1, 1.0 if segment + 1 == n - 1 else 0.5),
+    ):
+        if 0 < point < n - 1:
+            room = td[(*b, segment, 0)] - other_weight * blend_times[(*b, other, j)]
+            dv = blend_times[(*b, point, j)] * accels[(*b, point, j)]
+            if room > 0:
+                where = (*b, point, j)
+                hints.append(
+                    f"{_validate.element('accels', where)} = {accels[where]:.6g} is below the minimum "
+                    f"{dv / (2.0 * room):.6g} for segment {segment}->{segment + 1} of joint {j}"
+                )
+    hint = (
+        "; " + " or ".join(hints) if hints else "; lengthen the duration or raise the accelerations"
+    )
+    raise ValueError(message + hint + note + count)
