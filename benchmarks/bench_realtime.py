@@ -1,8 +1,9 @@
 """Per-tick latency of the real-time generator for one 12-joint hand (n = 5).
 
-Two figures: a jitted ``lspb_jax.realtime_step`` called once per tick from
-Python, as a controller loop would (dispatch included), and the amortized
-cost per tick inside ``lspb_jax.realtime_stream`` (one ``lax.scan``).
+Three figures: a jitted ``lspb_jax.realtime_step`` called once per tick from
+Python, as a controller loop would (dispatch included); the amortized cost
+per tick inside ``lspb_jax.realtime_stream`` (one ``lax.scan``); and the
+dependency-free ``lspb_runtime.Generator`` stepping at 1 kHz.
 
     python benchmarks/bench_realtime.py [--ticks 5000] [--smoke]
 """
@@ -41,6 +42,20 @@ def main(argv=None):
         sample, state = lspb_jax.realtime_step(planned, state, k * dt)
         jax.block_until_ready(sample)
         latencies[k] = time.perf_counter() - start
+    # The dependency-free generator (lspb_runtime), ticking at 1 kHz over the same plan.
+    import tempfile
+
+    import lspb_runtime
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = os.path.join(folder, "plan.json")
+        lspb_jax.save_plan(planned, path)
+        generator = lspb_runtime.Generator(lspb_runtime.load(path))
+    runtime = np.empty(ticks)
+    for k in range(ticks):
+        start = time.perf_counter()
+        generator.step(k * 1e-3)
+        runtime[k] = time.perf_counter() - start
     jax.block_until_ready(lspb_jax.realtime_stream(planned, dt, ticks))
     start = time.perf_counter()
     jax.block_until_ready(lspb_jax.realtime_stream(planned, dt, ticks))
@@ -57,6 +72,11 @@ def main(argv=None):
     )
     print(
         f"| realtime_stream (lax.scan), amortized per tick | {scan_s / ticks * 1e6:.2f} | - | - |"
+    )
+    r50, r99, rmax = np.percentile(runtime, [50, 99, 100]) * 1e6
+    print(
+        f"| lspb_runtime.Generator.step (plain Python, no JAX), 1 kHz ticks | {r50:.1f} | "
+        f"{r99:.1f} | {rmax:.1f} |"
     )
 
 

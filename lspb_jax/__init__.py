@@ -9,6 +9,9 @@ works under ``jax.jit``, ``jax.vmap`` and ``jax.grad``.
 
 from lspb_jax import realtime, reparam
 from lspb_jax.evaluate import evaluate
+from lspb_jax.exact import exact_via_points
+from lspb_jax.io import load_plan, save_plan
+from lspb_jax.limits import Timing, plan_with_limits, time_optimal, within_limits
 from lspb_jax.realtime import RealtimeState
 from lspb_jax.realtime import init as realtime_init
 from lspb_jax.realtime import step as realtime_step
@@ -28,6 +31,7 @@ __all__ = [
     "Plan",
     "RealtimeState",
     "Sample",
+    "Timing",
     "accel_bounds",
     "accels_from_params",
     "accels_to_params",
@@ -35,15 +39,21 @@ __all__ = [
     "durations_from_params",
     "durations_to_params",
     "evaluate",
+    "exact_via_points",
+    "load_plan",
     "lspb",
     "min_accel",
     "plan",
     "plan_checked",
+    "plan_with_limits",
     "realtime",
     "realtime_init",
     "realtime_step",
     "realtime_stream",
     "reparam",
+    "save_plan",
+    "time_optimal",
+    "within_limits",
 ]
 
 __version__ = "0.1.0"

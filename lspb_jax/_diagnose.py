@@ -63,7 +63,11 @@ def raise_if_infeasible(result, accels, originals, context: str = "") -> None:
         how = np.where(
             use_given,
             " given the end acceleration",
-            np.where(a0 == a1, "", " (the minimum for equal magnitudes; the end one is too small for any start)"),
+            np.where(
+                a0 == a1,
+                "",
+                " (the minimum for equal magnitudes; the end one is too small for any start)",
+            ),
         )
         index = _validate.first_index(bad)
         raise ValueError(below(0, minimum, 0, bad, str(how[index])))

@@ -92,4 +92,3 @@ def exact_via_points(
         jnp.concatenate(new_durations, axis=-1),
         jnp.concatenate(new_accels, axis=-2),
     )
-

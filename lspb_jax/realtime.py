@@ -76,7 +76,7 @@ def _step(plan: Plan, state: RealtimeState, time: jax.Array) -> tuple[Sample, Re
     # Advance across every segment that has ended by `time` (one period may skip
     # several). Ends are non-decreasing, so that is the count of ends <= time; the
     # max keeps the index from moving back if time jitters backwards.
-    passed = jnp.sum((time[..., None, :] >= ends).astype(jnp.int32), axis=-2)
+    passed = jnp.sum(time[..., None, :] >= ends, axis=-2, dtype=state.segment.dtype)
     segment = jnp.maximum(state.segment, passed)
     u = time - pick(plan.anchor_times, segment)
     velocity = pick(plan.anchor_velocities, segment)

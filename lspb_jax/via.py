@@ -133,6 +133,29 @@ class Plan(NamedTuple):
         u = self.segment_start_times - self.anchor_times
         return self.anchor_velocities + self.segment_accels * u
 
+    def to_numpy(self) -> dict:
+        """The plan as NumPy arrays with the file schema's metadata (see :mod:`lspb_jax.io`)."""
+        from lspb_jax.io import to_numpy
+
+        return to_numpy(self)
+
+    @property
+    def peak_velocity(self) -> jax.Array:
+        """(..., J) largest |qd| reached [rad/s].
+
+        qd is piecewise linear and each blend joins two neighbouring linear
+        velocities, so the peak is the largest |linear velocity| (or the
+        initial velocity); samples agree with it up to rounding.
+        """
+        cruise = jnp.max(jnp.abs(self.linear_velocities), axis=-2)
+        return jnp.maximum(cruise, jnp.abs(self.initial_velocity))
+
+    @property
+    def peak_accel(self) -> jax.Array:
+        """(..., J) largest |qdd| applied for a positive time [rad/s^2]."""
+        active = self.segment_durations > 0
+        return jnp.max(jnp.where(active, jnp.abs(self.segment_accels), 0.0), axis=-2)
+
     @property
     def segment_start_positions(self) -> jax.Array:
         """(..., S, J) position at the start of each segment [rad]."""
@@ -305,8 +328,8 @@ def _plan(
     start_drift = jnp.concatenate(
         [v0 * blend_times[..., :1, :], jnp.zeros_like(velocities[..., 1:, :])], axis=-2
     )
-    linear_anchor_positions = (
-        points[..., :-1, :] + 0.5 * (velocities * blend_times[..., :-1, :] + start_drift)
+    linear_anchor_positions = points[..., :-1, :] + 0.5 * (
+        velocities * blend_times[..., :-1, :] + start_drift
     )
 
     return Plan(
@@ -392,7 +415,9 @@ def _via_segments(displacement, durations, accels, v0, tolerance):
     displacement dq - v0 td_0, and v_01 = v0 + (dq - v0 td_0) / (td_0 - t_0/2).
     """
     first_displacement = displacement[..., :1, :] - v0 * durations[..., :1, :]
-    first, first_ok = _end_blend(first_displacement, durations[..., :1, :], accels[..., :1, :], tolerance)
+    first, first_ok = _end_blend(
+        first_displacement, durations[..., :1, :], accels[..., :1, :], tolerance
+    )
     last, last_ok = _end_blend(
         displacement[..., -1:, :], durations[..., -1:, :], accels[..., -1:, :], tolerance
     )
@@ -457,7 +482,11 @@ def _prepare(points, durations, accels, initial_velocity=None):
             np.broadcast_shapes(initial_velocity.shape[-1:], (joints,))
             batch = np.broadcast_shapes(batch, initial_velocity.shape[:-1])
     except ValueError:
-        velocity = "" if initial_velocity is None else f", initial_velocity {initial_velocity.shape} = (..., J)"
+        velocity = (
+            ""
+            if initial_velocity is None
+            else f", initial_velocity {initial_velocity.shape} = (..., J)"
+        )
         raise ValueError(
             f"points {points.shape} = (..., n, J), durations {durations.shape} = (..., n-1), "
             f"accels {accels.shape} (broadcastable to (..., n, J)){velocity}: batch shapes that do not "

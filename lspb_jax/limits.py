@@ -1,0 +1,323 @@
+"""Joint limits: time-optimal synchronized durations, and checking a plan against limits.
+
+Limits are per joint, broadcastable to ``(..., J)``: ``max_velocity`` [rad/s]
+and ``max_acceleration`` [rad/s^2], positive; ``position_range`` is a pair
+``(lower, upper)`` of ``(..., J)`` bounds [rad].
+
+Single segment (rest to rest), the acceleration-limited time-optimal profile::
+
+    T = |dq| / v + v / a          if |dq| >= v^2 / a   (trapezoidal)
+      = 2 sqrt(|dq| / a)          otherwise            (triangular)
+
+All joints share the slowest joint's ``T``; with the blend acceleration at
+``a``, a joint given more time than it needs cruises slower than ``v`` and
+never exceeds its limits.
+
+Via points. Every blend uses the joint's ``max_acceleration`` (the shortest
+blends). Each segment must be long enough that every joint's linear velocity
+stays within ``max_velocity`` (interior: ``td >= |dq| / v``; first and last
+segment: ``td >= |dq| / v + v / (2a)`` when ``|dq| >= v^2 / (2a)``, else the
+square root's ``sqrt(2 |dq| / a)``) and that every joint's blends fit (all
+linear times ``t_jk >= 0``). The durations start at those closed-form lower
+bounds and are refined by Newton steps on the binding joint's linear time of
+each segment, ``td_k <- max(lower_k, td_k - t_jk / (d t_jk / d td_k))``,
+followed by additive repairs ``td_k += max(0, -min_j t_jk)`` that only
+lengthen. The result: in each segment either some joint's blends touch (its
+linear time is 0) or a velocity bound is tight, i.e. no segment can be
+shortened on its own without breaking a limit.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.typing import ArrayLike
+
+from lspb_jax import _numerics, _validate
+from lspb_jax.via import Plan, _plan
+
+
+class Timing(NamedTuple):
+    """Durations and accelerations that respect the limits."""
+
+    durations: jax.Array
+    """(..., n-1) segment durations [s], shared by all joints."""
+    accels: jax.Array
+    """(..., n, J) blend acceleration magnitudes to plan with [rad/s^2]."""
+    feasible: jax.Array
+    """(..., J) bool: valid limits, and the refinement converged."""
+
+
+def time_optimal(
+    points: ArrayLike,
+    max_velocity: ArrayLike,
+    max_acceleration: ArrayLike,
+    *,
+    min_duration: float = 1e-3,
+    newton_steps: int = 12,
+    repair_steps: int = 24,
+) -> Timing:
+    """The fastest synchronized durations that keep every joint within its limits.
+
+    Args:
+      points: (..., n, J) via points [rad].
+      max_velocity: (..., J) per-joint velocity limit [rad/s], positive.
+      max_acceleration: (..., J) per-joint acceleration limit [rad/s^2], positive.
+      min_duration: floor for a segment in which no joint moves [s].
+      newton_steps, repair_steps: refinement iterations (static).
+
+    Returns:
+      :class:`Timing`; plan with ``lspb_jax.plan(points, timing.durations,
+      timing.accels)``.
+
+    Raises:
+      ValueError: (eager) non-finite points or limits, non-positive limits,
+        wrong shapes. Under jit, invalid joints are ``False`` in
+        ``timing.feasible``.
+    """
+    points, vmax, amax = _prepare(points, max_velocity, max_acceleration)
+    return _time_optimal(points, vmax, amax, min_duration, newton_steps, repair_steps)
+
+
+def _time_optimal_impl(points, vmax, amax, min_duration, newton_steps, repair_steps):
+    ok = jnp.isfinite(vmax) & (vmax > 0) & jnp.isfinite(amax) & (amax > 0)
+    ok = ok & jnp.all(jnp.isfinite(points), axis=-2)
+    vmax = jnp.where(ok, vmax, 1.0)
+    amax = jnp.where(ok, amax, 1.0)
+    points = jnp.where(jnp.isfinite(points), points, 0.0)
+    n = points.shape[-2]
+    v = vmax[..., None, :]
+    a = amax[..., None, :]
+    distance = jnp.abs(points[..., 1:, :] - points[..., :-1, :])  # (..., n-1, J)
+    accels = jnp.broadcast_to(a, points.shape)
+    if n == 2:
+        trapezoid = distance >= jnp.square(v) / a
+        need = jnp.where(trapezoid, distance / v + v / a, 2.0 * _numerics.safe_sqrt(distance / a))
+        durations = jnp.maximum(jnp.max(need, axis=-1), min_duration)
+        durations = _velocity_repair(points, durations, accels, vmax)
+        return Timing(durations, accels, ok)
+
+    # Closed-form lower bounds per joint and segment, then the slowest joint.
+    interior = distance / v
+    end = jnp.where(
+        distance >= 0.5 * jnp.square(v) / a,
+        distance / v + 0.5 * v / a,
+        _numerics.safe_sqrt(2.0 * distance / a),
+    )
+    is_end = jnp.zeros(n - 1, bool).at[0].set(True).at[-1].set(True)
+    lower = jnp.where(is_end[:, None], end, interior)
+    lower = jnp.maximum(jnp.max(lower, axis=-1), min_duration)  # (..., n-1)
+
+    def linear_times(durations):
+        return _plan(points, durations, accels, None).linear_times  # (..., n-1, J)
+
+    def newton(durations, _):
+        times = linear_times(durations)
+        binding = jnp.argmin(times, axis=-1)  # (..., n-1): the tightest joint per segment
+        slack = jnp.take_along_axis(times, binding[..., None], axis=-1)[..., 0]
+        slopes = []
+        for k in range(n - 1):
+            tangent = jnp.zeros_like(durations).at[..., k].set(1.0)
+            _, d_times = jax.jvp(linear_times, (durations,), (tangent,))
+            slopes.append(
+                jnp.take_along_axis(d_times[..., k, :], binding[..., k : k + 1], axis=-1)[..., 0]
+            )
+        slope = jnp.stack(slopes, axis=-1)
+        # The slope is >= 1 where blends shrink as the segment lengthens; guard anyway.
+        slope = jnp.where(slope > 0.1, slope, 1.0)
+        return jnp.maximum(lower, durations - slack / slope), None
+
+    def repair(durations, _):
+        overlap = jnp.max(-linear_times(durations), axis=-1)
+        return durations + jnp.maximum(overlap, 0.0) * (
+            1.0 + 4 * _numerics.eps(durations.dtype)
+        ), None
+
+    durations, _ = jax.lax.scan(newton, lower, None, length=newton_steps)
+    durations, _ = jax.lax.scan(repair, durations, None, length=repair_steps)
+    durations = _velocity_repair(points, durations, accels, vmax)
+    final = _plan(points, durations, accels, None)
+    return Timing(durations, accels, ok & final.feasible)
+
+
+_time_optimal = jax.jit(_time_optimal_impl, static_argnames=("newton_steps", "repair_steps"))
+
+
+def _velocity_repair(points, durations, accels, vmax, steps: int = 4):
+    """Lengthen segments whose rounded cruise velocity lands a few ulps over the limit.
+
+    Near the triangular case the cruise velocity's sensitivity to the duration
+    is unbounded (a square root at zero), so rounding alone can push it past
+    ``max_velocity``; scaling the segment by the overshoot ratio (the velocity
+    falls at least as fast as 1/td) brings it back under.
+    """
+    slack = 1.0 + 4 * _numerics.eps(durations.dtype)
+
+    def step(durations, _):
+        velocities = _plan(points, durations, accels, None).linear_velocities  # (..., n-1, J)
+        ratio = jnp.max(jnp.abs(velocities) / vmax[..., None, :], axis=-1)
+        return jnp.where(ratio > 1.0, durations * ratio * slack, durations), None
+
+    durations, _ = jax.lax.scan(step, durations, None, length=steps)
+    return durations
+
+
+def within_limits(
+    plan: Plan,
+    *,
+    max_velocity: ArrayLike | None = None,
+    max_acceleration: ArrayLike | None = None,
+    position_range: tuple[ArrayLike, ArrayLike] | None = None,
+) -> jax.Array:
+    """(..., J) bool: the plan is feasible and respects the given limits.
+
+    Velocity and acceleration are compared with a relative tolerance of a few
+    ulps; ``position_range`` bounds the via points (which bound the whole
+    trajectory from rest: blends cut corners inward).
+
+    Raises:
+      ValueError: (eager) invalid limits, and any joint outside its limits,
+        naming the joint, the segment, the value and the bound.
+    """
+    dtype = plan.points.dtype
+    tolerance = _numerics.TOLERANCE_ULPS * _numerics.eps(dtype)
+    joints = plan.num_joints
+    ok = plan.feasible
+    checks = []
+    if max_velocity is not None:
+        vmax = _limit(max_velocity, "max_velocity", dtype, joints)
+        used, vmax = jnp.broadcast_arrays(plan.peak_velocity, vmax)
+        ok = ok & (used <= vmax * (1 + tolerance))
+        checks.append(("velocity", used, vmax, "max_velocity", "rad/s", plan.linear_velocities))
+    if max_acceleration is not None:
+        amax = _limit(max_acceleration, "max_acceleration", dtype, joints)
+        used, amax = jnp.broadcast_arrays(plan.peak_accel, amax)
+        ok = ok & (used <= amax * (1 + tolerance))
+        checks.append(
+            ("acceleration", used, amax, "max_acceleration", "rad/s^2", plan.segment_accels)
+        )
+    if position_range is not None:
+        lower, upper = (
+            _limit(x, "position_range", dtype, joints, positive=False) for x in position_range
+        )
+        bounds_shape = jnp.broadcast_shapes(lower.shape, upper.shape, plan.feasible.shape)
+        lower, upper = (jnp.broadcast_to(x, bounds_shape)[..., None, :] for x in (lower, upper))
+        inside = (plan.points >= lower) & (plan.points <= upper)
+        ok = ok & jnp.all(inside, axis=-2)
+    if _validate.is_concrete(plan, max_velocity, max_acceleration, position_range):
+        for what, used, bound, name, unit, per_segment in checks:
+            used, bound = np.broadcast_arrays(np.asarray(used), np.asarray(bound))
+            bad = used > bound * (1 + tolerance)
+            index = _validate.first_index(bad)
+            if index is not None:
+                row = np.abs(np.asarray(per_segment)[(*index[:-1], slice(None), index[-1])])
+                segment = int(np.argmax(row))
+                if what == "velocity":  # per linear segment
+                    kind, where = "linear segment", f"{segment}->{segment + 1}"
+                else:  # per segment of the table: even ones are blends
+                    kind = "blend" if segment % 2 == 0 else "linear segment"
+                    where = (
+                        segment // 2 if segment % 2 == 0 else f"{segment // 2}->{segment // 2 + 1}"
+                    )
+                raise ValueError(
+                    f"joint {index[-1]} of plan[{_validate.format_index(index[:-1])}] needs {what} "
+                    f"{used[index]:.6g} {unit} ({kind} {where}), above "
+                    f"{_validate.element(name, index)} = {bound[index]:.6g}{_validate.more(bad)}; "
+                    "lengthen the durations (lspb_jax.time_optimal gives the shortest that fit)"
+                )
+        if position_range is not None:
+            inside = np.asarray(inside)
+            index = _validate.first_index(~inside)
+            if index is not None:
+                lo, hi = np.asarray(lower)[..., 0, :], np.asarray(upper)[..., 0, :]
+                b, j = index[:-2], index[-1]
+                raise ValueError(
+                    f"{_validate.element('points', index)} = {np.asarray(plan.points)[index]:.6g} is outside "
+                    f"position_range [{lo[(*b, j)]:.6g}, {hi[(*b, j)]:.6g}] of joint {j}"
+                    f"{_validate.more(~inside)}"
+                )
+    return ok
+
+
+def plan_with_limits(
+    points: ArrayLike,
+    durations: ArrayLike,
+    max_velocity: ArrayLike,
+    max_acceleration: ArrayLike,
+    *,
+    position_range: tuple[ArrayLike, ArrayLike] | None = None,
+    **options,
+) -> Plan:
+    """Plan fixed durations with blends at ``max_acceleration``, checked against the limits.
+
+    The returned plan's ``feasible`` includes the limits. Eagerly, a
+    ``ValueError`` says which joint needs more than its limit (the durations
+    are too short for it); under jit the joint is flagged.
+    """
+    from lspb_jax.via import plan as make_plan
+
+    points_array = jnp.asarray(points)
+    amax = _limit(
+        max_acceleration,
+        "max_acceleration",
+        _validate.float_dtype(points_array),
+        points_array.shape[-1],
+    )
+    try:
+        planned = make_plan(points, durations, amax[..., None, :], **options)  # blends at the limit
+    except ValueError as error:
+        raise ValueError(
+            f"max_acceleration is too small for these durations (blends at the limit do not fit): {error}"
+        ) from None
+    ok = within_limits(
+        planned,
+        max_velocity=max_velocity,
+        max_acceleration=max_acceleration,
+        position_range=position_range,
+    )
+    return planned._replace(feasible=ok)
+
+
+def _limit(value, name: str, dtype, joints: int, positive: bool = True) -> jax.Array:
+    """A per-joint limit as a (..., J) array, validated when concrete."""
+    value = _validate.as_float_array(value, name, dtype)
+    try:
+        shape = np.broadcast_shapes(value.shape, (joints,))
+    except ValueError:
+        raise ValueError(
+            f"{name} has shape {value.shape}; expected (..., J) with J = {joints}"
+        ) from None
+    if _validate.is_concrete(value):
+        _validate.check_finite(name, value)
+        if positive:
+            _validate.check_positive(name, value, "a limit")
+    return jnp.broadcast_to(value, shape)
+
+
+def _prepare(points, max_velocity, max_acceleration):
+    dtype = _validate.float_dtype(points, max_velocity, max_acceleration)
+    points = _validate.as_float_array(points, "points", dtype)
+    if points.ndim < 2 or points.shape[-2] < 2:
+        raise ValueError(
+            f"points must have shape (..., n, J) with n >= 2; got shape {points.shape}"
+        )
+    joints = points.shape[-1]
+    vmax = _limit(max_velocity, "max_velocity", dtype, joints)
+    amax = _limit(max_acceleration, "max_acceleration", dtype, joints)
+    if _validate.is_concrete(points):
+        _validate.check_finite("points", points)
+    try:
+        batch = np.broadcast_shapes(points.shape[:-2], vmax.shape[:-1], amax.shape[:-1])
+    except ValueError:
+        raise ValueError(
+            f"points {points.shape}, max_velocity {vmax.shape} and max_acceleration {amax.shape} "
+            "have batch shapes that do not broadcast together"
+        ) from None
+    return (
+        jnp.broadcast_to(points, (*batch, *points.shape[-2:])),
+        jnp.broadcast_to(vmax, (*batch, joints)),
+        jnp.broadcast_to(amax, (*batch, joints)),
+    )

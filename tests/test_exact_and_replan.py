@@ -1,0 +1,171 @@
+"""Exact via points (pseudo via points) and re-planning from a moving state."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import reference
+from hypothesis import given
+from hypothesis import strategies as st
+from strategies import plan_inputs
+
+import lspb_jax
+
+
+@given(plan_inputs(max_points=6, max_joints=6))
+def test_exact_points_are_hit_at_their_times(x64, inputs):
+    points, durations, _ = inputs
+    n = points.shape[-2]
+    expanded_points, expanded_durations, _ = lspb_jax.exact_via_points(points, durations, 1.0, True)
+    assert expanded_points.shape[-2] == n + 2 * (n - 2)
+    # Accelerations sufficient for the expanded points (the pseudo blends then end
+    # before the via times); each pseudo triple shares its via point's magnitude.
+    accels = reference.feasible_accels(
+        np.asarray(expanded_points), np.asarray(expanded_durations), 2.0
+    )
+    planned = lspb_jax.plan(expanded_points, expanded_durations, accels)
+    assert np.all(planned.feasible)
+    np.testing.assert_allclose(planned.duration, durations.sum(-1), rtol=1e-13)
+    via_times = np.concatenate([np.zeros((*durations.shape[:-1], 1)), np.cumsum(durations, -1)], -1)
+    s = lspb_jax.evaluate(planned, via_times)
+    np.testing.assert_allclose(s.q, points, atol=1e-12)
+    # Continuity still holds across every switch.
+    starts = np.asarray(planned.segment_start_times)
+    for j in range(points.shape[-1]):
+        before = lspb_jax.evaluate(planned, starts[..., :, j] - 1e-9)
+        after = lspb_jax.evaluate(planned, starts[..., :, j] + 1e-9)
+        assert np.max(np.abs(np.asarray(after.q - before.q))) < 1e-6
+        assert np.max(np.abs(np.asarray(after.qd - before.qd))) < 2e-9 * accels.max() * 1.01 + 1e-9
+
+
+def test_exact_selected_points_and_gradients(x64):
+    points = np.array([[0.0, 0.0], [1.0, -1.0], [0.5, 2.0], [2.0, 0.0], [1.0, 1.0]])
+    durations = np.array([1.0, 1.5, 1.0, 1.2])
+    exact = (False, False, True, False, False)
+    planned = lspb_jax.plan(points, durations, 60.0, exact=exact)
+    assert planned.num_points == 7
+    s = lspb_jax.evaluate(planned, np.array([2.5]))
+    np.testing.assert_allclose(s.q[0], points[2], atol=1e-13)
+    # The other interior points are still cut (passed near, not through).
+    near = lspb_jax.evaluate(planned, np.array([1.0]))
+    assert np.max(np.abs(near.q[0] - points[1])) > 1e-3
+    # Gradients: finite, and equal to central differences.
+    t = np.linspace(0.1, 5.5, 17)
+
+    def f(p, d):
+        return jnp.sum(lspb_jax.evaluate(lspb_jax.plan(p, d, 60.0, exact=exact), t).q ** 2)
+
+    g_points, g_durations = jax.grad(f, argnums=(0, 1))(points, durations)
+    h = 1e-6
+    for k in range(4):
+        up, down = durations.copy(), durations.copy()
+        up[k] += h
+        down[k] -= h
+        np.testing.assert_allclose(
+            g_durations[k], (f(points, up) - f(points, down)) / (2 * h), rtol=1e-5, atol=1e-7
+        )
+    assert np.all(np.isfinite(g_points))
+
+
+def test_exact_reports_when_pseudo_blends_cannot_fit():
+    points = np.array([[0.0], [1.0], [0.0]])
+    with pytest.raises(ValueError, match=r"indices count the pseudo via points"):
+        lspb_jax.plan(points, [1.0, 1.0], 3.0, exact=True)
+    with pytest.raises(ValueError, match=r"exact has 2 flags; expected one per via point, n = 3"):
+        lspb_jax.plan(points, [1.0, 1.0], 30.0, exact=(True, False))
+
+
+@given(plan_inputs(max_points=6, max_joints=6), st.floats(0.1, 0.9))
+def test_replan_from_moving_state_is_continuous(x64, inputs, fraction):
+    points, durations, accels = inputs
+    old = lspb_jax.plan(points, durations, accels)
+    switch = fraction * np.asarray(old.duration)  # (...)
+    state = lspb_jax.evaluate(old, switch[..., None])
+    q, qd = np.asarray(state.q[..., 0, :]), np.asarray(state.qd[..., 0, :])
+    # A new target from the current state: start at q with velocity qd.
+    rng = np.random.default_rng(points.size)
+    target = rng.uniform(-1.5, 1.5, points[..., -1:, :].shape)
+    new_points = np.concatenate([q[..., None, :], points[..., -1:, :] * 0.5, target], axis=-2)
+    new_durations = np.stack([np.full(switch.shape, 1.5), np.full(switch.shape, 1.0)], axis=-1)
+    accels_new = reference.feasible_accels(new_points - new_points, new_durations, 1.0) + 60.0
+    new = lspb_jax.plan(new_points, new_durations, accels_new, initial_velocity=qd)
+    start = lspb_jax.evaluate(new, np.zeros(switch.shape + (1,)))
+    np.testing.assert_array_equal(start.q[..., 0, :], q)  # exact
+    np.testing.assert_array_equal(start.qd[..., 0, :], qd)  # exact
+    end = lspb_jax.evaluate(new, np.asarray(new.duration)[..., None])
+    np.testing.assert_array_equal(end.q[..., 0, :], target[..., 0, :])
+    np.testing.assert_array_equal(end.qd[..., 0, :], 0.0)
+    # Continuous inside the new plan too (t = 0 is the switch checked above;
+    # before it the new plan alone holds q_0 at rest).
+    starts = np.asarray(new.segment_start_times)[..., 1:, :]
+    for j in range(points.shape[-1]):
+        before = lspb_jax.evaluate(new, starts[..., :, j] - 1e-9)
+        after = lspb_jax.evaluate(new, starts[..., :, j] + 1e-9)
+        assert np.max(np.abs(np.asarray(after.q - before.q))) < 1e-6
+        assert (
+            np.max(np.abs(np.asarray(after.qd - before.qd)))
+            < 2e-9 * np.max(accels_new) * 1.01 + 1e-9
+        )
+
+
+@pytest.mark.parametrize("n", [2, 3, 5])
+def test_replan_matches_reference_integration(x64, n):
+    rng = np.random.default_rng(n)
+    points = rng.uniform(-1, 1, (n, 4))
+    durations = rng.uniform(0.8, 1.5, n - 1)
+    v0 = rng.uniform(-1.5, 1.5, 4)
+    planned = lspb_jax.plan(points, durations, 40.0, initial_velocity=v0)
+    assert np.all(planned.feasible)
+    # Integrate the segment table forward from (q_0, v_0): it must land on the last point at rest.
+    durs = np.asarray(planned.segment_durations)
+    acc = np.asarray(planned.segment_accels)
+    q, v = points[0].copy(), v0.copy()
+    for s in range(planned.num_segments):
+        q = q + v * durs[s] + 0.5 * acc[s] * durs[s] ** 2
+        v = v + acc[s] * durs[s]
+    np.testing.assert_allclose(q, points[-1], atol=1e-12)
+    np.testing.assert_allclose(v, 0.0, atol=1e-11)
+    # With v0 = 0 it is the ordinary plan.
+    still = lspb_jax.plan(points, durations, 40.0, initial_velocity=np.zeros(4))
+    ordinary = lspb_jax.plan(points, durations, 40.0)
+    np.testing.assert_allclose(still.blend_times, ordinary.blend_times, atol=1e-14)
+    np.testing.assert_allclose(still.linear_velocities, ordinary.linear_velocities, atol=1e-14)
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_replan_gradients_match_finite_differences(x64, n):
+    rng = np.random.default_rng(10 + n)
+    points = rng.uniform(-1, 1, (n, 3))
+    durations = rng.uniform(0.8, 1.5, n - 1)
+    v0 = rng.uniform(-1.0, 1.0, 3)
+    t = np.sort(rng.uniform(0, durations.sum(), 20))
+
+    def f(v0, d):
+        s = lspb_jax.evaluate(lspb_jax.plan(points, d, 30.0, initial_velocity=v0), t)
+        return jnp.sum(s.q * np.arange(1.0, 4.0)[None, :]) + 0.1 * jnp.sum(s.qd)
+
+    g_v0, g_d = jax.grad(f, argnums=(0, 1))(v0, durations)
+    h = 1e-6
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = h
+        np.testing.assert_allclose(
+            g_v0[j], (f(v0 + e, durations) - f(v0 - e, durations)) / (2 * h), rtol=1e-5, atol=1e-7
+        )
+    e = np.zeros(n - 1)
+    e[0] = h
+    np.testing.assert_allclose(
+        g_d[0], (f(v0, durations + e) - f(v0, durations - e)) / (2 * h), rtol=1e-5, atol=1e-7
+    )
+
+
+def test_replan_bad_input():
+    points = np.array([[0.0, 0.0], [1.0, -1.0]])
+    with pytest.raises(ValueError, match=r"initial_velocity\[1\] = nan is not finite"):
+        lspb_jax.plan(points, [1.0], 10.0, initial_velocity=[0.0, np.nan])
+    with pytest.raises(ValueError, match=r"no single segment from initial_velocity\[0\] = 0.5"):
+        lspb_jax.plan(points, [1.0], [[3.0], [2.0]], initial_velocity=[0.5, 0.0])
+    planned = jax.jit(lambda v: lspb_jax.plan(points, jnp.ones(1), 10.0, initial_velocity=v))(
+        jnp.array([0.0, jnp.nan])
+    )
+    np.testing.assert_array_equal(planned.feasible, [True, False])

@@ -1,0 +1,189 @@
+"""Limits-aware timing: closed forms, peers (ruckig, Robotics Toolbox), tightness, limits."""
+
+import jax
+import numpy as np
+import pytest
+from conftest import x64_enabled
+from hypothesis import given
+from hypothesis import strategies as st
+
+import lspb_jax
+
+ruckig = pytest.importorskip("ruckig", reason="ruckig (PyPI) is needed for the peer comparison")
+
+
+def closed_form(distance, v, a):
+    return np.where(distance >= v * v / a, distance / v + v / a, 2 * np.sqrt(distance / a))
+
+
+@given(st.integers(0, 2**31), st.sampled_from([(), (3,), (2, 2)]))
+def test_single_segment_closed_form_and_limits(seed, batch):
+    rng = np.random.default_rng(seed)
+    joints = 12
+    q0 = rng.uniform(-1.5, 1.5, (*batch, joints))
+    qf = q0 + rng.uniform(-2, 2, (*batch, joints)) * (rng.random((*batch, joints)) < 0.9)
+    vmax = rng.uniform(0.3, 3.0, joints)
+    amax = rng.uniform(1.0, 20.0, joints)
+    points = np.stack([q0, qf], axis=-2).astype(np.float32)
+    timing = lspb_jax.time_optimal(points, vmax.astype(np.float32), amax.astype(np.float32))
+    want = np.max(closed_form(np.abs(qf - q0), vmax, amax), axis=-1)
+    np.testing.assert_allclose(timing.durations[..., 0], np.maximum(want, 1e-3), rtol=1e-5)
+    planned = lspb_jax.plan(points, timing.durations, timing.accels)
+    assert np.all(
+        lspb_jax.within_limits(
+            planned, max_velocity=vmax.astype(np.float32), max_acceleration=amax.astype(np.float32)
+        )
+    )
+    t = np.linspace(0, float(np.max(timing.durations)), 2000, dtype=np.float32)
+    s = lspb_jax.evaluate(planned, t)
+    assert np.all(np.abs(s.qd) <= vmax * (1 + 1e-5))
+    assert np.all(np.abs(s.qdd) <= amax * (1 + 1e-6))
+
+
+def via_problem(seed, batch=(4,), n=5, joints=12):
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(-1, 1, (*batch, n, joints))
+    points[..., 2, :3] = points[..., 1, :3]  # some joints rest for a segment
+    vmax = rng.uniform(0.5, 2.0, joints)
+    amax = rng.uniform(2.0, 10.0, joints)
+    return points.astype(np.float32), vmax.astype(np.float32), amax.astype(np.float32)
+
+
+@pytest.mark.parametrize("seed,n", [(0, 3), (1, 5), (2, 8)])
+def test_via_points_respect_limits_and_are_tight(seed, n):
+    points, vmax, amax = via_problem(seed, n=n)
+    timing = lspb_jax.time_optimal(points, vmax, amax)
+    assert np.all(timing.feasible)
+    planned = lspb_jax.plan(points, timing.durations, timing.accels)
+    assert np.all(planned.feasible)
+    assert np.all(lspb_jax.within_limits(planned, max_velocity=vmax, max_acceleration=amax))
+    t = np.linspace(0, float(np.max(planned.duration)), 4000, dtype=np.float32)
+    s = lspb_jax.evaluate(planned, t)
+    assert np.all(np.abs(s.qd) <= vmax * (1 + 1e-5))
+    assert np.all(np.abs(s.qdd) <= amax * (1 + 1e-6))
+    # No segment can be shortened on its own (by 0.5%) without breaking a limit.
+    run = jax.jit(lspb_jax.plan)
+    for k in range(n - 1):
+        shorter = np.array(timing.durations)
+        shorter[..., k] *= 0.995
+        p = run(points, shorter, timing.accels)
+        ok = np.asarray(p.feasible) & (np.asarray(p.peak_velocity) <= vmax * (1 + 1e-6))
+        assert not np.any(np.all(ok, axis=-1)), f"segment {k} could be shorter"
+
+
+def test_synchronized_arrival():
+    points, vmax, amax = via_problem(3, n=4)
+    timing = lspb_jax.time_optimal(points, vmax, amax)
+    # One duration per segment for all joints: every joint is at rest at the
+    # last point at the same time and not before.
+    planned = lspb_jax.plan(points, timing.durations, timing.accels)
+    end = np.asarray(planned.duration)
+    before = lspb_jax.evaluate(planned, (end - 1e-3)[:, None])
+    moving = np.abs(np.asarray(before.qd[:, 0, :])) > 0
+    assert np.all(np.any(moving, axis=-1))
+
+
+def ruckig_duration(distance, vmax, amax):
+    dofs = len(distance)
+    otg = ruckig.Ruckig(dofs)
+    inp = ruckig.InputParameter(dofs)
+    inp.current_position = [0.0] * dofs
+    inp.target_position = list(map(float, distance))
+    inp.max_velocity = list(map(float, vmax))
+    inp.max_acceleration = list(map(float, amax))
+    inp.max_jerk = [1e7] * dofs  # very large: tends to the acceleration-limited profile
+    trajectory = ruckig.Trajectory(dofs)
+    assert otg.calculate(inp, trajectory) == ruckig.Result.Working
+    return trajectory.duration
+
+
+def test_matches_ruckig_minimum_duration():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        joints = int(rng.integers(1, 13))
+        distance = rng.uniform(-2, 2, joints)
+        vmax, amax = rng.uniform(0.3, 3.0, joints), rng.uniform(1.0, 20.0, joints)
+        points = np.stack([np.zeros(joints), distance]).astype(np.float32)
+        ours = float(
+            lspb_jax.time_optimal(
+                points, vmax.astype(np.float32), amax.astype(np.float32)
+            ).durations[0]
+        )
+        theirs = ruckig_duration(distance, vmax, amax)  # Synchronization.Time: the slowest joint
+        assert abs(ours - theirs) <= 0.01 * theirs, (ours, theirs)
+
+
+def test_matches_robotics_toolbox_trapezoidal():
+    rtb = pytest.importorskip(
+        "roboticstoolbox", reason="roboticstoolbox-python (PyPI) for the peer comparison"
+    )
+    # trapezoidal(q0, qf, t, V): cruise velocity V over tf = t[-1]; its blend time
+    # tb = (q0 - qf + V tf) / V gives our acceleration V / tb.
+    for q0, qf, tf, cruise in [(0.0, 1.0, 2.0, 0.75), (0.3, -1.2, 1.5, 1.4), (1.0, 1.8, 3.0, 0.4)]:
+        t = np.linspace(0.0, tf, 301)
+        theirs = rtb.trapezoidal(q0, qf, t, V=cruise)
+        blend = (q0 - qf + np.sign(qf - q0) * cruise * tf) / (np.sign(qf - q0) * cruise)
+        with x64_enabled():
+            ours = lspb_jax.lspb(q0, qf, tf, cruise / blend, t)
+        np.testing.assert_allclose(ours.q, theirs.q, atol=1e-12)
+        np.testing.assert_allclose(ours.qd, theirs.qd, atol=1e-12)
+
+
+def test_bad_limits():
+    points = np.zeros((2, 3), np.float32)
+    points[1] = 1.0
+    with pytest.raises(ValueError, match=r"max_velocity\[1\] = 0.0 must be positive"):
+        lspb_jax.time_optimal(points, [1.0, 0.0, 1.0], 1.0)
+    with pytest.raises(ValueError, match=r"max_acceleration\[2\] = -1.0 must be positive"):
+        lspb_jax.time_optimal(points, 1.0, [1.0, 1.0, -1.0])
+    with pytest.raises(ValueError, match=r"max_velocity\[0\] = nan is not finite"):
+        lspb_jax.time_optimal(points, [np.nan, 1.0, 1.0], 1.0)
+    with pytest.raises(ValueError, match=r"expected \(\.\.\., J\) with J = 3"):
+        lspb_jax.time_optimal(points, [1.0, 1.0], 1.0)
+    # Under jit: flagged, finite.
+    timing = jax.jit(lspb_jax.time_optimal)(
+        points, np.array([1.0, 0.0, 1.0], np.float32), np.float32(1.0)
+    )
+    np.testing.assert_array_equal(timing.feasible, [True, False, True])
+    assert np.all(np.isfinite(timing.durations))
+
+
+def test_fixed_durations_too_short_for_the_limits():
+    points = np.array([[0.0, 0.0], [1.0, 0.2], [0.0, 0.4]], np.float32)
+    vmax, amax = np.array([1.0, 1.0], np.float32), np.array([20.0, 20.0], np.float32)
+    with pytest.raises(
+        ValueError,
+        match=r"joint 0 of plan\[\] needs velocity 1.\d+ rad/s \(linear segment 0->1\), above max_velocity\[0\] = 1",
+    ):
+        lspb_jax.plan_with_limits(points, [0.8, 0.8], vmax, amax)
+    with pytest.raises(ValueError, match=r"max_acceleration is too small for these durations"):
+        lspb_jax.plan_with_limits(points, [0.8, 0.8], vmax, [0.5, 20.0])
+    ok = lspb_jax.plan_with_limits(points, [1.5, 1.5], vmax, amax)
+    assert np.all(ok.feasible)
+    flagged = jax.jit(lspb_jax.plan_with_limits)(
+        points, np.array([0.8, 0.8], np.float32), vmax, amax
+    )
+    np.testing.assert_array_equal(flagged.feasible, [False, True])
+
+
+def test_position_range():
+    points = np.array([[0.0, 0.0], [1.0, 0.2], [0.0, 0.4]], np.float32)
+    planned = lspb_jax.plan(points, [1.5, 1.5], 20.0)
+    lower, upper = np.array([-0.5, -0.5], np.float32), np.array([0.9, 1.0], np.float32)
+    with pytest.raises(
+        ValueError, match=r"points\[1, 0\] = 1 is outside position_range \[-0.5, 0.9\] of joint 0"
+    ):
+        lspb_jax.within_limits(planned, position_range=(lower, upper))
+    ok = jax.jit(lambda p, lo, hi: lspb_jax.within_limits(p, position_range=(lo, hi)))(
+        planned, lower, upper
+    )
+    np.testing.assert_array_equal(ok, [False, True])
+
+
+def test_peaks_report_what_the_plan_uses():
+    planned = lspb_jax.plan(np.array([[0.0], [1.0]], np.float32), [2.0], 2.0)
+    # t_b = 1 - sqrt(1/2): peak velocity a t_b.
+    np.testing.assert_allclose(planned.peak_velocity, [2 * (1 - np.sqrt(0.5))], rtol=1e-6)
+    np.testing.assert_allclose(planned.peak_accel, [2.0])
+    still = lspb_jax.plan(np.array([[0.5], [0.5]], np.float32), [2.0], 2.0)
+    np.testing.assert_array_equal(still.peak_accel, [0.0])  # zero-length blends apply nothing
