@@ -1,6 +1,19 @@
-"""mjx_hand: the three-finger hand in MuJoCo MJX (model, IK, rollouts, grasp cost).
+"""mjx_hand: LSPB plans on a dexterous hand in MuJoCo MJX.
 
-Not built yet: the hand model, loading, IK, rollouts and the grasp cost are
-tracked as their own issue. This package exists so the distribution layout is
-final; it exports nothing.
+The embedded three-finger hand (or any MJCF hand), batched inverse
+kinematics, and batched rollouts of :mod:`lspb_jax` plans.
 """
+
+from mjx_hand.ik import IKResult, fingertip_positions, solve_ik
+from mjx_hand.model import DEFAULT_MODEL, Hand
+from mjx_hand.rollout import Rollout, rollout
+
+__all__ = [
+    "DEFAULT_MODEL",
+    "Hand",
+    "IKResult",
+    "Rollout",
+    "fingertip_positions",
+    "rollout",
+    "solve_ik",
+]

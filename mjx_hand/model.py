@@ -1,0 +1,409 @@
+"""The hand: an MJCF model, its actuated joints, fingertips and object, on CPU and in MJX.
+
+Names and indices are looked up once, here, outside any jit; the rest of the
+package works with the index arrays of a :class:`Hand`.
+
+Dimensions: ``J`` actuated joints (the planned joints, one position actuator
+each), ``F`` fingertips.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import warnings
+
+import mujoco
+import numpy as np
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    from mujoco import mjx
+
+ASSETS = os.path.join(os.path.dirname(__file__), "assets")
+DEFAULT_MODEL = os.path.join(ASSETS, "three_finger_hand.xml")
+OBJECT_SHAPES = {
+    "sphere": int(mujoco.mjtGeom.mjGEOM_SPHERE),
+    "cylinder": int(mujoco.mjtGeom.mjGEOM_CYLINDER),
+    "box": int(mujoco.mjtGeom.mjGEOM_BOX),
+}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Hand:
+    """A hand model with its names resolved to indices (static: not a pytree)."""
+
+    mj_model: mujoco.MjModel
+    """The CPU model."""
+    model: mjx.Model
+    """The same model in MJX (a pytree: pass it to jitted functions)."""
+    joint_names: tuple[str, ...]
+    """(J,) actuated joints, in actuator order: the joints a plan drives."""
+    actuator_ids: np.ndarray
+    """(J,) the position actuator of each actuated joint."""
+    qpos_ids: np.ndarray
+    """(J,) qpos address of each actuated joint."""
+    dof_ids: np.ndarray
+    """(J,) dof address of each actuated joint."""
+    joint_ranges: np.ndarray
+    """(J, 2) joint limits [rad] (``-inf, inf`` where unlimited)."""
+    fingertip_names: tuple[str, ...]
+    """(F,) fingertip sites."""
+    fingertip_site_ids: np.ndarray
+    """(F,) site ids of the fingertips."""
+    fingertip_body_ids: np.ndarray
+    """(F,) the body each fingertip site is on (its geoms make the fingertip's contacts)."""
+    object_body_id: int | None
+    """The free object's body, or None if the model has none."""
+    object_qpos_address: int | None
+    """qpos address of the object's free joint (3 position + 4 quaternion)."""
+    palm_body_id: int
+    """The hand's base body (a mocap body when the model has one)."""
+    palm_mocap_id: int | None
+    """Mocap index of the palm, if it is a mocap body (then it can be lifted)."""
+    coupled: tuple[tuple[int, int, float], ...]
+    """(qpos address, qpos address driving it, gain) of joints coupled to others."""
+    tendon: bool
+    """True for the tendon-driven variant."""
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def num_fingertips(self) -> int:
+        return len(self.fingertip_names)
+
+    @property
+    def timestep(self) -> float:
+        return float(self.mj_model.opt.timestep)
+
+    @property
+    def qpos0(self) -> np.ndarray:
+        """(nq,) the initial configuration (keyframe 0 if the model has one)."""
+        if self.mj_model.nkey:
+            return self.mj_model.key_qpos[0].copy()
+        return self.mj_model.qpos0.copy()
+
+    def full_qpos(self, q, qpos=None):
+        """(..., nq) qpos with actuated joints ``q (..., J)`` and coupled joints following them."""
+        import jax.numpy as jnp
+
+        qpos = jnp.asarray(self.qpos0 if qpos is None else qpos)
+        q = jnp.asarray(q)
+        qpos = jnp.broadcast_to(qpos, (*q.shape[:-1], qpos.shape[-1]))
+        qpos = qpos.at[..., self.qpos_ids].set(q)
+        for target, source, gain in self.coupled:
+            qpos = qpos.at[..., target].set(gain * qpos[..., source])
+        return qpos
+
+    @classmethod
+    def load(
+        cls,
+        source: str | None = None,
+        *,
+        tendon: bool = False,
+        object_shape: str | None = None,
+        object_size: float | tuple[float, ...] | None = None,
+        object_mass: float | None = None,
+        object_friction: float | None = None,
+        actuated_joints: tuple[str, ...] | None = None,
+        fingertips: tuple[str, ...] | None = None,
+        object_body: str | None = None,
+        palm_body: str | None = None,
+    ) -> Hand:
+        """Load a hand from the embedded default or any MJCF file (or XML string).
+
+        Args:
+          source: path to an MJCF file, an MJCF string, or None for the embedded
+            three-finger hand.
+          tendon: the tendon-driven variant: each finger's distal joint is
+            coupled to its middle joint by a fixed tendon held at zero length
+            (``<finger>_dist = <finger>_mid``) and loses its own actuator.
+            Works on any model with joints named ``*_mid`` / ``*_dist``.
+          object_shape, object_size, object_mass, object_friction: replace the
+            object's geom: "sphere" (radius [m]), "cylinder" (radius, half
+            height), "box" (half sizes); mass [kg]; sliding friction.
+          actuated_joints: the planned joints, by name; default: the joint of
+            every actuator, in actuator order.
+          fingertips: fingertip site names; default: every site whose name
+            contains "tip".
+          object_body: the object's body; default: the only body with a free joint.
+          palm_body: the hand's base; default: the mocap body, else the common
+            root of the actuated joints' bodies.
+
+        Raises:
+          ValueError: naming what is missing or ambiguous (no actuators, an
+            actuator that drives a tendon, no fingertips, several free bodies...).
+        """
+        if source is None:
+            spec = mujoco.MjSpec.from_file(DEFAULT_MODEL)
+        elif os.path.exists(source):
+            spec = mujoco.MjSpec.from_file(source)
+        elif source.lstrip().startswith("<"):
+            spec = mujoco.MjSpec.from_string(source)
+        else:
+            raise ValueError(
+                f"source {source!r} is neither an existing MJCF file nor an MJCF string"
+            )
+        if any(x is not None for x in (object_shape, object_size, object_mass, object_friction)):
+            _edit_object(spec, object_body, object_shape, object_size, object_mass, object_friction)
+        if tendon:
+            _couple_distal_joints(spec)
+        mj_model = spec.compile()
+        return cls.from_model(
+            mj_model,
+            tendon=tendon,
+            actuated_joints=actuated_joints,
+            fingertips=fingertips,
+            object_body=object_body,
+            palm_body=palm_body,
+        )
+
+    @classmethod
+    def from_model(
+        cls,
+        mj_model: mujoco.MjModel,
+        *,
+        tendon: bool = False,
+        actuated_joints=None,
+        fingertips=None,
+        object_body=None,
+        palm_body=None,
+    ) -> Hand:
+        """Resolve names and indices of a compiled ``mujoco.MjModel`` (see :meth:`load`)."""
+        m = mj_model
+        name = lambda kind, i: mujoco.mj_id2name(m, kind, i)  # noqa: E731
+        joint_of_actuator = {}
+        for a in range(m.nu):
+            if m.actuator_trntype[a] != int(mujoco.mjtTrn.mjTRN_JOINT):
+                if actuated_joints is None:
+                    raise ValueError(
+                        f"actuator {name(mujoco.mjtObj.mjOBJ_ACTUATOR, a)!r} does not drive a joint "
+                        "directly (tendon or other transmission); pass actuated_joints=(...)"
+                    )
+                continue
+            joint_of_actuator[int(m.actuator_trnid[a, 0])] = a
+        if actuated_joints is None:
+            joints = list(joint_of_actuator)
+            if not joints:
+                raise ValueError(
+                    "the model has no actuators: pass a model with one position actuator per planned joint"
+                )
+        else:
+            joints = []
+            for joint in actuated_joints:
+                j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, joint)
+                if j < 0:
+                    raise ValueError(f"actuated joint {joint!r} is not in the model")
+                if j not in joint_of_actuator:
+                    raise ValueError(f"actuated joint {joint!r} has no actuator driving it")
+                joints.append(j)
+        for j in joints:
+            if m.jnt_type[j] not in (
+                int(mujoco.mjtJoint.mjJNT_HINGE),
+                int(mujoco.mjtJoint.mjJNT_SLIDE),
+            ):
+                raise ValueError(
+                    f"actuated joint {name(mujoco.mjtObj.mjOBJ_JOINT, j)!r} is not a hinge or slide joint"
+                )
+        ranges = np.where(m.jnt_limited[joints, None] > 0, m.jnt_range[joints], [-np.inf, np.inf])
+
+        if fingertips is None:
+            sites = [
+                s
+                for s in range(m.nsite)
+                if "tip" in (name(mujoco.mjtObj.mjOBJ_SITE, s) or "").lower()
+            ]
+            if not sites:
+                raise ValueError(
+                    "no fingertip sites found (none has 'tip' in its name): pass fingertips=(site names)"
+                )
+        else:
+            sites = []
+            for site in fingertips:
+                s = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site)
+                if s < 0:
+                    raise ValueError(f"fingertip site {site!r} is not in the model")
+                sites.append(s)
+
+        free_bodies = [
+            int(m.jnt_bodyid[j])
+            for j in range(m.njnt)
+            if m.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_FREE)
+        ]
+        if object_body is not None:
+            body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, object_body)
+            if body < 0:
+                raise ValueError(f"object body {object_body!r} is not in the model")
+            if body not in free_bodies:
+                raise ValueError(f"object body {object_body!r} has no free joint")
+        elif len(free_bodies) > 1:
+            names = [name(mujoco.mjtObj.mjOBJ_BODY, b) for b in free_bodies]
+            raise ValueError(f"several bodies have free joints ({names}): pass object_body=...")
+        else:
+            body = free_bodies[0] if free_bodies else None
+        object_qpos = None
+        if body is not None:
+            free = [
+                j
+                for j in range(m.njnt)
+                if m.jnt_bodyid[j] == body and m.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_FREE)
+            ]
+            object_qpos = int(m.jnt_qposadr[free[0]])
+
+        if palm_body is not None:
+            palm = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, palm_body)
+            if palm < 0:
+                raise ValueError(f"palm body {palm_body!r} is not in the model")
+        else:
+            mocap = [b for b in range(m.nbody) if m.body_mocapid[b] >= 0]
+            palm = (
+                mocap[0]
+                if len(mocap) == 1
+                else _common_root(m, [int(m.jnt_bodyid[j]) for j in joints])
+            )
+        mocap_id = int(m.body_mocapid[palm]) if m.body_mocapid[palm] >= 0 else None
+
+        coupled = []
+        for e in range(m.neq):
+            if m.eq_type[e] == int(mujoco.mjtEq.mjEQ_JOINT) and m.eq_obj2id[e] >= 0:
+                target, source_joint = int(m.eq_obj1id[e]), int(m.eq_obj2id[e])
+                coupled.append(
+                    (
+                        int(m.jnt_qposadr[target]),
+                        int(m.jnt_qposadr[source_joint]),
+                        float(m.eq_data[e, 1]),
+                    )
+                )
+        for target, source_joint, gain in _tendon_couplings(m).values():
+            coupled.append((int(m.jnt_qposadr[target]), int(m.jnt_qposadr[source_joint]), gain))
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            device_model = mjx.put_model(m)
+        return cls(
+            mj_model=m,
+            model=device_model,
+            joint_names=tuple(name(mujoco.mjtObj.mjOBJ_JOINT, j) for j in joints),
+            actuator_ids=np.array([joint_of_actuator[j] for j in joints], np.int32),
+            qpos_ids=np.array([m.jnt_qposadr[j] for j in joints], np.int32),
+            dof_ids=np.array([m.jnt_dofadr[j] for j in joints], np.int32),
+            joint_ranges=ranges,
+            fingertip_names=tuple(name(mujoco.mjtObj.mjOBJ_SITE, s) for s in sites),
+            fingertip_site_ids=np.array(sites, np.int32),
+            fingertip_body_ids=np.array([m.site_bodyid[s] for s in sites], np.int32),
+            object_body_id=body,
+            object_qpos_address=object_qpos,
+            palm_body_id=int(palm),
+            palm_mocap_id=mocap_id,
+            coupled=tuple(coupled),
+            tendon=tendon,
+        )
+
+
+def _common_root(m: mujoco.MjModel, bodies: list[int]) -> int:
+    """The deepest body that is an ancestor of (or equal to) every given body's root chain."""
+
+    def chain(b):
+        out = [b]
+        while b != 0:
+            b = int(m.body_parentid[b])
+            out.append(b)
+        return out[::-1]
+
+    chains = [chain(b) for b in bodies]
+    root = 0
+    for level in zip(*chains, strict=False):
+        if len(set(level)) != 1:
+            break
+        root = level[0]
+    return root
+
+
+def _edit_object(spec, object_body, shape, size, mass, friction) -> None:
+    bodies = [
+        b for b in spec.bodies if any(j.type == int(mujoco.mjtJoint.mjJNT_FREE) for j in b.joints)
+    ]
+    if object_body is not None:
+        bodies = [b for b in bodies if b.name == object_body]
+    if len(bodies) != 1:
+        raise ValueError(
+            f"cannot edit the object: expected one free body{'' if object_body is None else f' named {object_body!r}'}, "
+            f"found {[b.name for b in bodies]}"
+        )
+    geoms = list(bodies[0].geoms)
+    if len(geoms) != 1:
+        raise ValueError(
+            f"cannot edit the object: body {bodies[0].name!r} has {len(geoms)} geoms, expected 1"
+        )
+    geom = geoms[0]
+    if shape is not None:
+        if shape not in OBJECT_SHAPES:
+            raise ValueError(f"object_shape {shape!r} must be one of {sorted(OBJECT_SHAPES)}")
+        geom.type = OBJECT_SHAPES[shape]
+    if size is not None:
+        values = np.atleast_1d(np.asarray(size, float))
+        if np.any(values <= 0):
+            raise ValueError(f"object_size {size} must be positive")
+        full = np.zeros(3)
+        full[: len(values)] = values
+        kind = geom.type
+        if kind == int(mujoco.mjtGeom.mjGEOM_BOX) and len(values) == 1:
+            full[:] = values[0]
+        if kind == int(mujoco.mjtGeom.mjGEOM_CYLINDER) and len(values) == 1:
+            full[1] = values[0]
+        geom.size = full
+    if mass is not None:
+        if mass <= 0:
+            raise ValueError(f"object_mass {mass} must be positive")
+        geom.mass = float(mass)
+        bodies[0].explicitinertial = False
+    if friction is not None:
+        if friction <= 0:
+            raise ValueError(f"object_friction {friction} must be positive")
+        geom.friction = [float(friction), geom.friction[1], geom.friction[2]]
+
+
+def _couple_distal_joints(spec) -> None:
+    """Tendon variant: a fixed tendon mid - dist held at zero length, distal actuators removed."""
+    joints = {j.name: j for j in spec.joints}
+    fingers = sorted(
+        n[: -len("_dist")]
+        for n in joints
+        if n.endswith("_dist") and n[: -len("_dist")] + "_mid" in joints
+    )
+    if not fingers:
+        raise ValueError(
+            "tendon=True needs joints named <finger>_mid and <finger>_dist; found none"
+        )
+    for finger in fingers:
+        tendon = spec.add_tendon(name=f"{finger}_tendon")
+        tendon.wrap_joint(f"{finger}_mid", 1.0)
+        tendon.wrap_joint(f"{finger}_dist", -1.0)
+        spec.add_equality(
+            type=int(mujoco.mjtEq.mjEQ_TENDON), name1=f"{finger}_tendon", name=f"{finger}_coupling"
+        )
+        for actuator in list(spec.actuators):
+            if actuator.target == f"{finger}_dist":
+                spec.delete(actuator)
+
+
+def _tendon_couplings(m: mujoco.MjModel) -> dict:
+    """Tendon equalities of two joints with coefficients (1, -1): the second follows the first."""
+    out = {}
+    for e in range(m.neq):
+        if m.eq_type[e] != int(mujoco.mjtEq.mjEQ_TENDON) or m.eq_obj2id[e] >= 0:
+            continue
+        t = int(m.eq_obj1id[e])
+        start, count = int(m.tendon_adr[t]), int(m.tendon_num[t])
+        if count != 2 or any(
+            m.wrap_type[start + i] != int(mujoco.mjtWrap.mjWRAP_JOINT) for i in range(2)
+        ):
+            continue
+        (j1, c1), (j2, c2) = [
+            (int(m.wrap_objid[start + i]), float(m.wrap_prm[start + i])) for i in range(2)
+        ]
+        if c2 != 0:
+            out[t] = (j2, j1, -c1 / c2)
+    return out

@@ -1,0 +1,291 @@
+"""Batched rollouts of LSPB plans in MJX: a control loop over physics substeps.
+
+Every control tick (period ``ctrl_dt``) takes the reference ``q_ref`` (and
+``qd_ref``) from the plan through the real-time generator
+(:func:`lspb_jax.realtime_step`), writes it to the position actuators, and runs
+``ctrl_dt / timestep`` physics substeps; ``lax.scan`` over ticks, ``vmap`` over
+the batch, one jit. Outputs are recorded every ``stride`` ticks, so memory is
+``O(ticks / stride)``.
+
+A batch element whose state turns non-finite or whose joint speeds run away is
+*diverged*: from then on its state is frozen at the last good one (the other
+elements never see it), and its gradient is cut (zero), never NaN.
+
+Dimensions: ``...`` the plan's batch, ``K`` recorded frames, ``J`` actuated
+joints, ``F`` fingertips.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import lspb_jax
+from lspb_jax.realtime import _step
+from mjx_hand.model import Hand, mjx
+
+
+class Rollout(NamedTuple):
+    """Recorded rollout signals, every ``stride`` control ticks."""
+
+    time: jax.Array
+    """(K,) time of each frame [s] (end of the recorded tick)."""
+    q: jax.Array
+    """(..., K, J) actuated joint positions [rad]."""
+    qd: jax.Array
+    """(..., K, J) actuated joint velocities [rad/s]."""
+    q_ref: jax.Array
+    """(..., K, J) the plan's reference at the tick [rad]."""
+    fingertips: jax.Array
+    """(..., K, F, 3) fingertip site positions [m]."""
+    object_pos: jax.Array
+    """(..., K, 3) object position [m] (zeros without an object)."""
+    object_quat: jax.Array
+    """(..., K, 4) object orientation, (w, x, y, z)."""
+    palm_pos: jax.Array
+    """(..., K, 3) palm body position [m]."""
+    contact_force: jax.Array
+    """(..., K, F) normal force between each fingertip and the object [N]."""
+    tracking_error: jax.Array
+    """(..., K) max over joints of |q - q_ref| [rad]."""
+    effort: jax.Array
+    """(..., K) sum of squared actuator forces [N^2 m^2]."""
+    diverged: jax.Array
+    """(...,) bool: the element's state became non-finite or ran away."""
+
+
+class Config(NamedTuple):
+    """Static rollout options (hashable)."""
+
+    ctrl_dt: float
+    substeps: int
+    num_ticks: int
+    stride: int
+    velocity_feedforward: bool
+    lift_start: float
+    lift_height: float
+    lift_duration: float
+    remat: bool
+    max_speed: float
+
+
+def rollout(
+    hand: Hand,
+    plan: lspb_jax.Plan,
+    *,
+    ctrl_dt: float = 0.01,
+    horizon: float | None = None,
+    stride: int = 1,
+    velocity_feedforward: bool = False,
+    lift_height: float = 0.0,
+    lift_start: float | None = None,
+    lift_duration: float = 0.5,
+    remat: bool = False,
+    max_speed: float = 100.0,
+    qpos: jax.Array | None = None,
+) -> Rollout:
+    """Roll out a batch of plans on the hand.
+
+    Args:
+      hand: the :class:`~mjx_hand.Hand`.
+      plan: a :class:`lspb_jax.Plan` over the hand's ``J`` actuated joints,
+        batch shape ``(...)``.
+      ctrl_dt: control period [s], a multiple of the model's timestep.
+      horizon: simulated time [s]; default the longest plan plus the lift.
+      stride: record every ``stride`` ticks (static).
+      velocity_feedforward: also feed ``qd_ref`` forward: position actuators
+        with damping ``kv`` get ``ctrl = q_ref + (kv / kp) qd_ref``, so their
+        force is ``kp (q_ref - q) + kv (qd_ref - qd)``.
+      lift_height: lift the palm (a mocap body) by this much [m] ...
+      lift_start: ... starting at this time [s] (default: when the plan ends) ...
+      lift_duration: ... over this long [s], with a smooth (LSPB) profile.
+      remat: rematerialize each recorded frame's ticks in the backward pass
+        (``jax.checkpoint``): memory for gradients through long horizons.
+      max_speed: joint speed [rad/s or m/s] above which an element is diverged.
+      qpos: (nq,) initial configuration (default the model's; the actuated
+        joints start at the plan's first point).
+
+    Returns:
+      :class:`Rollout`.
+    """
+    if plan.num_joints != hand.num_joints:
+        raise ValueError(
+            f"the plan drives {plan.num_joints} joints but the hand has {hand.num_joints} actuated joints "
+            f"({', '.join(hand.joint_names)})"
+        )
+    substeps = int(round(ctrl_dt / hand.timestep))
+    if substeps < 1 or abs(substeps * hand.timestep - ctrl_dt) > 1e-9:
+        raise ValueError(
+            f"ctrl_dt = {ctrl_dt} must be a positive multiple of the timestep {hand.timestep}"
+        )
+    if lift_height and hand.palm_mocap_id is None:
+        raise ValueError("lift_height needs a hand whose palm is a mocap body")
+    plan_end = float(np.max(np.asarray(plan.duration))) if lift_start is None else lift_start
+    if horizon is None:
+        horizon = plan_end + (lift_duration + 0.2 if lift_height else 0.1)
+    num_ticks = int(np.ceil(horizon / ctrl_dt / stride)) * stride
+    config = Config(
+        float(ctrl_dt),
+        substeps,
+        num_ticks,
+        int(stride),
+        bool(velocity_feedforward),
+        float(plan_end),
+        float(lift_height),
+        float(lift_duration),
+        bool(remat),
+        float(max_speed),
+    )
+    batch = plan.batch_shape
+    flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[len(batch) :]), plan)
+    base = jnp.asarray(hand.qpos0 if qpos is None else qpos)
+    # MJX relies on implicit rank promotion; allow it whatever the caller's setting.
+    with jax.numpy_rank_promotion("allow"):
+        out = _compiled(hand, config)(hand.model, flat, base)
+    time, rest = out[0], out[1:]
+    rest = [x.reshape(*batch, *x.shape[1:]) for x in rest]
+    return Rollout(time, *rest)
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled(hand: Hand, config: Config):
+    """One jitted batched rollout per hand and configuration."""
+    gains = _position_gains(hand)
+    palm_mocap = hand.palm_mocap_id
+    object_qpos = hand.object_qpos_address
+    fingertip_bodies = jnp.asarray(hand.fingertip_body_ids)
+    object_body = -1 if hand.object_body_id is None else hand.object_body_id
+
+    def one(model, plan, base):
+        data = mjx.make_data(model)
+        qpos = hand.full_qpos(plan.points[0], base)
+        data = data.replace(qpos=qpos, ctrl=data.ctrl.at[hand.actuator_ids].set(plan.points[0]))
+        data = mjx.forward(model, data)
+        mocap0 = data.mocap_pos
+        state = lspb_jax.realtime_init(plan)
+
+        def tick(carry, index):
+            data, state, diverged = carry
+            time = index * config.ctrl_dt
+            sample, state = _step(plan, state, time)
+            target = sample.q
+            if config.velocity_feedforward:
+                target = target + gains[1] / gains[0] * sample.qd
+            ctrl = data.ctrl.at[hand.actuator_ids].set(target)
+            if palm_mocap is not None and config.lift_height:
+                lift = config.lift_height * _smooth_fraction(
+                    (time - config.lift_start) / config.lift_duration
+                )
+                mocap = mocap0.at[palm_mocap, 2].add(lift)
+            else:
+                mocap = mocap0
+            new = data.replace(ctrl=ctrl, mocap_pos=mocap)
+
+            def physics(d, _):
+                return mjx.step(model, d), None
+
+            new, _ = jax.lax.scan(physics, new, None, length=config.substeps)
+            bad = ~(jnp.all(jnp.isfinite(new.qpos)) & jnp.all(jnp.isfinite(new.qvel)))
+            bad = bad | (jnp.max(jnp.abs(new.qvel)) > config.max_speed)
+            diverged = diverged | bad
+            # Freeze a diverged element at its last good state; cut its gradient.
+            data = jax.tree.map(
+                lambda n, o: jnp.where(diverged, jax.lax.stop_gradient(o), n), new, data
+            )
+            return (data, state, diverged), sample.q
+
+        def frame(carry, indices):
+            carry, q_ref = jax.lax.scan(tick, carry, indices)
+            data = carry[0]
+            return carry, _record(
+                hand, model, data, q_ref[-1], fingertip_bodies, object_body, object_qpos
+            )
+
+        if config.remat:
+            frame = jax.checkpoint(frame)
+        indices = jnp.arange(config.num_ticks).reshape(-1, config.stride)
+        carry = (data, state, jnp.zeros((), bool))
+        (data, state, diverged), records = jax.lax.scan(frame, carry, indices)
+        return (*records, diverged)
+
+    batched = jax.vmap(one, in_axes=(None, 0, None))
+
+    def run(model, plan, base):
+        time = (jnp.arange(config.num_ticks // config.stride) + 1) * config.stride * config.ctrl_dt
+        return (time, *batched(model, plan, base))
+
+    return jax.jit(run)
+
+
+def _record(hand, model, data, q_ref, fingertip_bodies, object_body, object_qpos):
+    q = data.qpos[hand.qpos_ids]
+    qd = data.qvel[hand.dof_ids]
+    if object_qpos is None:
+        object_pos, object_quat = jnp.zeros(3), jnp.array([1.0, 0.0, 0.0, 0.0])
+    else:
+        object_pos = data.qpos[object_qpos : object_qpos + 3]
+        object_quat = data.qpos[object_qpos + 3 : object_qpos + 7]
+    force = fingertip_contact_forces(hand, model, data, fingertip_bodies, object_body)
+    effort = jnp.sum(jnp.square(data.actuator_force))
+    return (
+        q,
+        qd,
+        q_ref,
+        data.site_xpos[hand.fingertip_site_ids],
+        object_pos,
+        object_quat,
+        data.xpos[hand.palm_body_id],
+        force,
+        jnp.max(jnp.abs(q - q_ref)),
+        effort,
+    )
+
+
+def fingertip_contact_forces(hand: Hand, model, data, fingertip_bodies, object_body) -> jax.Array:
+    """(F,) normal contact force [N] between each fingertip's body and the object."""
+    contact = data._impl.contact
+    efc_force = data._impl.efc_force
+    if contact.dist.shape[0] == 0 or object_body < 0:
+        return jnp.zeros(len(hand.fingertip_names))
+    dim = np.asarray(contact.dim)
+    address = np.asarray(contact.efc_address)
+    pyramidal = hand.mj_model.opt.cone == 0
+    normals = []
+    for c in range(len(dim)):
+        if address[c] < 0:
+            normals.append(jnp.zeros(()))
+            continue
+        rows = 2 * (int(dim[c]) - 1) if (pyramidal and dim[c] > 1) else 1
+        normals.append(jnp.sum(efc_force[address[c] : address[c] + rows]))
+    normal = jnp.stack(normals)  # (ncon,)
+    bodies = jnp.asarray(hand.mj_model.geom_bodyid)[contact.geom]  # (ncon, 2)
+    active = contact.dist <= contact.includemargin
+    touches_object = (bodies[:, 0] == object_body) | (bodies[:, 1] == object_body)
+    on_tip = (bodies[:, :1] == fingertip_bodies[None, :]) | (
+        bodies[:, 1:] == fingertip_bodies[None, :]
+    )  # (ncon, F)
+    weight = (active & touches_object)[:, None] & on_tip
+    return jnp.sum(jnp.where(weight, normal[:, None], 0.0), axis=0)
+
+
+def _position_gains(hand: Hand) -> tuple[jax.Array, jax.Array]:
+    """(kp, kv) of each actuated joint's position actuator (biasprm = [0, -kp, -kv])."""
+    m = hand.mj_model
+    kp = -m.actuator_biasprm[hand.actuator_ids, 1]
+    kv = -m.actuator_biasprm[hand.actuator_ids, 2]
+    if np.any(kp <= 0):
+        bad = [hand.joint_names[i] for i in np.flatnonzero(kp <= 0)]
+        raise ValueError(
+            f"actuators of joints {bad} are not position actuators (biasprm[1] = -kp < 0 expected)"
+        )
+    return jnp.asarray(kp), jnp.asarray(kv)
+
+
+def _smooth_fraction(x: jax.Array) -> jax.Array:
+    """0 -> 1 over x in [0, 1] with zero end velocities (a symmetric LSPB at the minimum accel)."""
+    x = jnp.clip(x, 0.0, 1.0)
+    return jnp.where(x < 0.5, 2.0 * x * x, 1.0 - 2.0 * jnp.square(1.0 - x))

@@ -1,0 +1,163 @@
+"""mjx_hand on a small third-party-style gripper: loading, IK, rollouts vs CPU MuJoCo.
+
+MJX compiles slowly on a CPU: one module-scoped rollout (batch 2) serves
+several tests, and the compilation cache in conftest.py is used.
+"""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import lspb_jax
+import mjx_hand
+
+GRIPPER = os.path.join(os.path.dirname(__file__), "models", "two_finger_gripper.xml")
+CTRL_DT, HORIZON, STRIDE = 0.01, 0.6, 5
+
+pytestmark = pytest.mark.timeout(900)
+
+
+@pytest.fixture(scope="module")
+def gripper():
+    return mjx_hand.Hand.load(GRIPPER)
+
+
+def test_loader_infers_names(gripper):
+    assert gripper.joint_names == ("lf_swing", "lf_bend", "rf_swing", "rf_bend")
+    assert gripper.fingertip_names == ("lf_fingertip", "rf_fingertip")
+    assert (
+        mujoco.mj_id2name(gripper.mj_model, mujoco.mjtObj.mjOBJ_BODY, gripper.object_body_id)
+        == "cube"
+    )
+    assert (
+        mujoco.mj_id2name(gripper.mj_model, mujoco.mjtObj.mjOBJ_BODY, gripper.palm_body_id)
+        == "base"
+    )
+    np.testing.assert_allclose(
+        gripper.joint_ranges, [[-0.8, 0.8], [-0.2, 1.2], [-0.8, 0.8], [-0.2, 1.2]]
+    )
+
+
+def test_loader_errors_name_what_is_missing(tmp_path):
+    text = open(GRIPPER).read()
+    with pytest.raises(ValueError, match=r"no fingertip sites found .* pass fingertips="):
+        mjx_hand.Hand.load(text.replace("fingertip", "pad_site"))
+    with pytest.raises(ValueError, match=r"fingertip site 'nope' is not in the model"):
+        mjx_hand.Hand.load(GRIPPER, fingertips=("nope",))
+    with pytest.raises(ValueError, match=r"actuated joint 'lf_swing_x' is not in the model"):
+        mjx_hand.Hand.load(GRIPPER, actuated_joints=("lf_swing_x",))
+    two_objects = text.replace(
+        "</worldbody>",
+        '<body name="ball" pos="0.1 0 0.02"><freejoint/><geom type="sphere" size="0.01"/></body></worldbody>',
+    )
+    with pytest.raises(
+        ValueError,
+        match=r"several bodies have free joints \(\['cube', 'ball'\]\): pass object_body",
+    ):
+        mjx_hand.Hand.load(two_objects)
+    assert mjx_hand.Hand.load(two_objects, object_body="ball").object_body_id is not None
+    with pytest.raises(
+        ValueError, match=r"tendon=True needs joints named <finger>_mid and <finger>_dist"
+    ):
+        mjx_hand.Hand.load(GRIPPER, tendon=True)
+    with pytest.raises(ValueError, match=r"neither an existing MJCF file nor an MJCF string"):
+        mjx_hand.Hand.load(str(tmp_path / "missing.xml"))
+    with pytest.raises(ValueError, match=r"object_shape 'cone' must be one of"):
+        mjx_hand.Hand.load(GRIPPER, object_shape="cone")
+
+
+def test_object_parameters(gripper):
+    hand = mjx_hand.Hand.load(
+        GRIPPER, object_shape="sphere", object_size=0.015, object_mass=0.2, object_friction=0.7
+    )
+    geom = hand.mj_model.body_geomadr[hand.object_body_id]
+    assert hand.mj_model.geom_type[geom] == int(mujoco.mjtGeom.mjGEOM_SPHERE)
+    np.testing.assert_allclose(hand.mj_model.geom_size[geom, 0], 0.015)
+    np.testing.assert_allclose(hand.mj_model.body_mass[hand.object_body_id], 0.2)
+    np.testing.assert_allclose(hand.mj_model.geom_friction[geom, 0], 0.7)
+
+
+def test_ik_reaches_reachable_targets(gripper):
+    rng = np.random.default_rng(0)
+    lower, upper = gripper.joint_ranges[:, 0], gripper.joint_ranges[:, 1]
+    q_true = rng.uniform(lower + 0.1, upper - 0.1, (4, gripper.num_joints))
+    targets = np.stack(
+        [np.asarray(mjx_hand.fingertip_positions(gripper, jnp.asarray(q))) for q in q_true]
+    )
+    result = mjx_hand.solve_ik(gripper, targets)
+    assert result.q.shape == (4, 4) and result.residual.shape == (4, 2)
+    assert np.all(result.residual < 1e-3), result.residual  # under 1 mm
+    assert np.all((np.asarray(result.q) >= lower - 1e-6) & (np.asarray(result.q) <= upper + 1e-6))
+    # An unreachable target: the residual says so, the angles stay in range.
+    far = targets[:1] + np.array([0.0, 0.0, 0.5])
+    miss = mjx_hand.solve_ik(gripper, far)
+    assert np.all(miss.residual > 0.3)
+    assert np.all((np.asarray(miss.q) >= lower - 1e-6) & (np.asarray(miss.q) <= upper + 1e-6))
+
+
+def closing_plans():
+    open_pose = np.zeros(4, np.float32)
+    closed = np.array([0.3, 0.5, 0.3, 0.5], np.float32)
+    points = np.stack([np.stack([open_pose, closed]), np.stack([open_pose, 0.5 * closed])])
+    return lspb_jax.plan(points, np.full((2, 1), 0.5, np.float32), 20.0)
+
+
+@pytest.fixture(scope="module")
+def rolled(gripper):
+    plans = closing_plans()
+    return plans, mjx_hand.rollout(gripper, plans, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE)
+
+
+def test_rollout_shapes_and_tracking(gripper, rolled):
+    plans, out = rolled
+    frames = int(round(HORIZON / CTRL_DT)) // STRIDE
+    assert out.q.shape == (2, frames, 4) and out.fingertips.shape == (2, frames, 2, 3)
+    assert out.contact_force.shape == (2, frames, 2) and out.diverged.shape == (2,)
+    np.testing.assert_allclose(out.time, (np.arange(frames) + 1) * STRIDE * CTRL_DT, rtol=1e-6)
+    assert not np.any(out.diverged)
+    np.testing.assert_allclose(out.q[:, -1], np.asarray(plans.points[:, -1]), atol=3e-3)
+    assert np.max(out.tracking_error) < 0.05
+
+
+def test_rollout_matches_cpu_mujoco(gripper, rolled):
+    plans, out = rolled
+    m = gripper.mj_model
+    substeps = int(round(CTRL_DT / m.opt.timestep))
+    for b in range(2):
+        plan_b = jax.tree.map(lambda x, b=b: x[b], plans)
+        reference = lspb_jax.realtime_stream(plan_b, CTRL_DT, int(round(HORIZON / CTRL_DT)))
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(gripper.full_qpos(np.asarray(plan_b.points[0])))
+        d.ctrl[gripper.actuator_ids] = np.asarray(plan_b.points[0])
+        mujoco.mj_forward(m, d)
+        recorded = []
+        for k in range(reference.q.shape[0]):
+            d.ctrl[gripper.actuator_ids] = np.asarray(reference.q[k])
+            for _ in range(substeps):
+                mujoco.mj_step(m, d)
+            if (k + 1) % STRIDE == 0:
+                recorded.append(
+                    (
+                        d.qpos[gripper.qpos_ids].copy(),
+                        d.site_xpos[gripper.fingertip_site_ids].copy(),
+                    )
+                )
+        q_cpu = np.array([r[0] for r in recorded])
+        tips_cpu = np.array([r[1] for r in recorded])
+        np.testing.assert_allclose(out.q[b], q_cpu, atol=1e-5)  # [rad], float32 MJX vs float64 C
+        np.testing.assert_allclose(out.fingertips[b], tips_cpu, atol=1e-5)  # [m]
+
+
+def test_diverged_element_leaves_the_others_bit_identical(gripper, rolled):
+    plans, out = rolled
+    # Element 0's table is poisoned (NaN references): its physics goes non-finite.
+    poisoned = plans._replace(anchor_positions=plans.anchor_positions.at[0].set(jnp.nan))
+    bad = mjx_hand.rollout(gripper, poisoned, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE)
+    np.testing.assert_array_equal(bad.diverged, [True, False])
+    for field in ("q", "qd", "fingertips", "object_pos", "contact_force"):
+        np.testing.assert_array_equal(getattr(bad, field)[1], getattr(out, field)[1], err_msg=field)
+        assert np.all(np.isfinite(getattr(bad, field)[0])), field  # frozen at the last good state
