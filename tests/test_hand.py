@@ -161,3 +161,32 @@ def test_diverged_element_leaves_the_others_bit_identical(gripper, rolled):
     for field in ("q", "qd", "fingertips", "object_pos", "contact_force"):
         np.testing.assert_array_equal(getattr(bad, field)[1], getattr(out, field)[1], err_msg=field)
         assert np.all(np.isfinite(getattr(bad, field)[0])), field  # frozen at the last good state
+
+
+def test_grasp_cost_terms(gripper, rolled):
+    plans, out = rolled
+    frames = out.time.shape[0]
+    arrival = np.argmin(
+        np.abs(np.asarray(out.time)[None] - np.asarray(plans.duration)[:, None]), axis=1
+    )
+    reached = np.asarray(out.fingertips)[np.arange(2), arrival]  # (2, F, 3)
+    cost = mjx_hand.grasp_cost(plans, out, reached)
+    assert set(cost.terms) == set(mjx_hand.TERMS)
+    for name, value in cost.terms.items():
+        assert (
+            value.shape == (2,) and np.all(np.isfinite(value)) and np.all(np.asarray(value) >= 0)
+        ), name
+    np.testing.assert_allclose(
+        cost.terms["arrival"], 0.0, atol=1e-12
+    )  # targets = where the tips arrived
+    np.testing.assert_allclose(cost.terms["duration"], plans.duration)
+    # 1 cm off in x for every fingertip: arrival = 1e-4 m^2.
+    shifted = mjx_hand.grasp_cost(plans, out, reached + np.array([0.01, 0.0, 0.0]))
+    np.testing.assert_allclose(shifted.terms["arrival"], 1e-4, rtol=1e-4)
+    # No fingertip touches the cube in these plans: the contact term is near its maximum.
+    assert np.all(np.asarray(cost.terms["contact"]) > 0.25 * (0.5 / 0.25))
+    expected = sum(mjx_hand.DEFAULT_WEIGHTS[k] * np.asarray(v) for k, v in cost.terms.items())
+    np.testing.assert_allclose(cost.total, expected, rtol=1e-5)
+    with pytest.raises(ValueError, match=r"unknown cost terms \['grip'\]"):
+        mjx_hand.grasp_cost(plans, out, reached, weights={"grip": 1.0})
+    assert frames > 0

@@ -1,0 +1,148 @@
+"""The grasp cost: a documented weighted sum of differentiable terms.
+
+Terms, each a non-negative scalar per batch element (``...``):
+
+- ``arrival``: mean squared distance [m^2] from each fingertip to its target
+  at the end of the plan. It sees the object before any contact is made, so
+  it gives a useful gradient from the first iterate.
+- ``disturbance``: mean over the approach (until the plan ends) of the
+  object's squared displacement [m^2] plus its squared rotation angle
+  [rad^2] times ``rotation_scale^2`` [m^2/rad^2], from its start pose.
+- ``contact``: per fingertip, a smooth penalty for a normal force outside
+  ``[force_low, force_high]`` [N] at the end of the plan,
+  ``softplus((force_low - f) / force_scale) + softplus((f - force_high) / force_scale)``
+  (times ``force_scale``), averaged over fingertips: 0 when every fingertip
+  presses within the band.
+- ``hold``: squared drift [m^2] of the object relative to the palm between the
+  end of the plan and the end of the rollout (after the lift), beyond
+  ``hold_tolerance``: the object stays in the hand.
+- ``tracking``: mean squared tracking error [rad^2] over the rollout.
+- ``effort``: mean sum of squared actuator forces over the rollout.
+- ``duration``: the plan's total duration [s].
+
+``total = sum(weights[name] * term)``. A diverged element costs
+``diverged_penalty`` with zero gradient.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+import lspb_jax
+from mjx_hand.rollout import Rollout
+
+TERMS = ("arrival", "disturbance", "contact", "hold", "tracking", "effort", "duration")
+DEFAULT_WEIGHTS = {
+    "arrival": 1e4,
+    "disturbance": 1e4,
+    "contact": 1.0,
+    "hold": 1e4,
+    "tracking": 10.0,
+    "effort": 1e-3,
+    "duration": 0.1,
+}
+
+
+class Cost(NamedTuple):
+    total: jax.Array
+    """(...) the weighted sum (``diverged_penalty`` where diverged)."""
+    terms: dict
+    """name -> (...) each term, unweighted."""
+
+
+def grasp_cost(
+    plan: lspb_jax.Plan,
+    result: Rollout,
+    targets: ArrayLike,
+    *,
+    weights: dict | None = None,
+    force_low: float = 0.5,
+    force_high: float = 5.0,
+    force_scale: float = 0.25,
+    rotation_scale: float = 0.02,
+    hold_tolerance: float = 0.005,
+    diverged_penalty: float = 1e3,
+) -> Cost:
+    """Grasp cost of rollouts of ``plan``.
+
+    Args:
+      plan: the rolled-out :class:`lspb_jax.Plan` (batch ``...``).
+      result: its :class:`~mjx_hand.Rollout`.
+      targets: (..., F, 3) fingertip targets in the world frame [m].
+      weights: per-term weights (names in ``TERMS``); missing names take
+        ``DEFAULT_WEIGHTS``.
+      force_low, force_high, force_scale: the contact force band [N].
+      rotation_scale: metres per radian of object rotation in ``disturbance``.
+      hold_tolerance: object drift allowed during the hold [m].
+      diverged_penalty: the cost of a diverged element.
+
+    Raises:
+      ValueError: on unknown term names in ``weights``.
+    """
+    weights = dict(DEFAULT_WEIGHTS, **(weights or {}))
+    unknown = sorted(set(weights) - set(TERMS))
+    if unknown:
+        raise ValueError(f"unknown cost terms {unknown}; the terms are {list(TERMS)}")
+    targets = jnp.asarray(targets)
+    end = plan.duration[..., None]  # (..., 1)
+    time = result.time.reshape((1,) * (end.ndim - 1) + result.time.shape)  # (1.., K)
+    approach = (time <= end).astype(time.dtype)  # (..., K)
+    # The recorded frame closest to the end of the plan, per element.
+    arrival_frame = jnp.argmin(jnp.abs(time - end), axis=-1)  # (...)
+
+    def at_arrival(x):  # (..., K, ...) -> (..., ...)
+        return _take(x, arrival_frame)
+
+    tips = at_arrival(result.fingertips)  # (..., F, 3)
+    arrival = jnp.mean(jnp.sum(jnp.square(tips - targets), axis=-1), axis=-1)
+
+    start_pos = result.object_pos[..., :1, :]
+    displacement = jnp.sum(jnp.square(result.object_pos - start_pos), axis=-1)  # (..., K)
+    angle = _rotation_angle(result.object_quat[..., :1, :], result.object_quat)
+    moved = displacement + jnp.square(rotation_scale * angle)
+    disturbance = jnp.sum(moved * approach, axis=-1) / jnp.maximum(jnp.sum(approach, axis=-1), 1.0)
+
+    force = at_arrival(result.contact_force)  # (..., F)
+    low = jax.nn.softplus((force_low - force) / force_scale)
+    high = jax.nn.softplus((force - force_high) / force_scale)
+    contact = force_scale * jnp.mean(low + high, axis=-1)
+
+    relative = result.object_pos - result.palm_pos  # (..., K, 3)
+    change = relative[..., -1, :] - _take(relative, arrival_frame)
+    drift = jnp.sqrt(jnp.sum(jnp.square(change), axis=-1) + 1e-12)  # finite gradient at 0
+    hold = jnp.square(jax.nn.relu(drift - hold_tolerance))
+
+    tracking = jnp.mean(jnp.square(result.tracking_error), axis=-1)
+    effort = jnp.mean(result.effort, axis=-1)
+    terms = {
+        "arrival": arrival,
+        "disturbance": disturbance,
+        "contact": contact,
+        "hold": hold,
+        "tracking": tracking,
+        "effort": effort,
+        "duration": plan.duration,
+    }
+    total = sum(weights[name] * terms[name] for name in TERMS)
+    total = jnp.where(
+        result.diverged, jax.lax.stop_gradient(jnp.full_like(total, diverged_penalty)), total
+    )
+    return Cost(total, terms)
+
+
+def _take(x: jax.Array, frame: jax.Array) -> jax.Array:
+    """x[..., frame, ...] with one frame index per batch element (batch dims lead)."""
+    index = frame.reshape(frame.shape + (1,) * (x.ndim - frame.ndim))
+    return jnp.take_along_axis(x, index, axis=frame.ndim).squeeze(frame.ndim)
+
+
+def _rotation_angle(q0: jax.Array, q: jax.Array) -> jax.Array:
+    """Angle [rad] of the rotation between unit quaternions q0 and q (..., 4)."""
+    dot = jnp.abs(jnp.sum(q0 * q, axis=-1))
+    # 2 acos(|<q0, q>|), written with atan2 so its gradient is finite at zero rotation.
+    sine = jnp.sqrt(jnp.maximum(1.0 - jnp.square(dot), 0.0) + 1e-12)
+    return 2.0 * jnp.arctan2(sine, dot)
