@@ -61,7 +61,8 @@ def to_world(
         )
         data = mjx.kinematics(hand.model, data)
     position, rotation = data.xpos[body], data.xmat[body]
-    return position + jnp.einsum("ij,...fj->...fi", rotation, targets)
+    rotated = jnp.einsum("ij,...fj->...fi", rotation, targets)
+    return position.reshape((1,) * (rotated.ndim - 1) + (3,)) + rotated
 
 
 def solve_ik(

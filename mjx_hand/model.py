@@ -227,10 +227,19 @@ class Hand:
                     raise ValueError(f"fingertip site {site!r} is not in the model")
                 sites.append(s)
 
+        # Free bodies that carry actuated joints below them belong to the hand (a
+        # floating base welded to a mocap body); the others are objects.
+        hand_bodies = set()
+        for j in joints:
+            b = int(m.jnt_bodyid[j])
+            while b != 0:
+                hand_bodies.add(b)
+                b = int(m.body_parentid[b])
         free_bodies = [
             int(m.jnt_bodyid[j])
             for j in range(m.njnt)
             if m.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_FREE)
+            and int(m.jnt_bodyid[j]) not in hand_bodies
         ]
         if object_body is not None:
             body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, object_body)
@@ -322,8 +331,11 @@ def _common_root(m: mujoco.MjModel, bodies: list[int]) -> int:
 
 
 def _edit_object(spec, object_body, shape, size, mass, friction) -> None:
+    # The object: a free body with no bodies below it (a floating hand base has fingers).
     bodies = [
-        b for b in spec.bodies if any(j.type == int(mujoco.mjtJoint.mjJNT_FREE) for j in b.joints)
+        b
+        for b in spec.bodies
+        if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in b.joints) and not list(b.bodies)
     ]
     if object_body is not None:
         bodies = [b for b in bodies if b.name == object_body]

@@ -26,6 +26,7 @@ import numpy as np
 
 import lspb_jax
 from lspb_jax.realtime import _step
+from mjx_hand import differentiable as _differentiable
 from mjx_hand.model import Hand, mjx
 
 
@@ -71,6 +72,7 @@ class Config(NamedTuple):
     lift_duration: float
     remat: bool
     max_speed: float
+    differentiable: bool
 
 
 def rollout(
@@ -84,7 +86,8 @@ def rollout(
     lift_height: float = 0.0,
     lift_start: float | None = None,
     lift_duration: float = 0.5,
-    remat: bool = False,
+    remat: bool | None = None,
+    differentiable: bool = False,
     max_speed: float = 100.0,
     qpos: jax.Array | None = None,
 ) -> Rollout:
@@ -105,6 +108,11 @@ def rollout(
       lift_duration: ... over this long [s], with a smooth (LSPB) profile.
       remat: rematerialize each recorded frame's ticks in the backward pass
         (``jax.checkpoint``): memory for gradients through long horizons.
+        Default: on when ``differentiable``.
+      differentiable: use the fixed-iteration, reverse-differentiable solver
+        (:mod:`mjx_hand.differentiable`); needed for ``jax.grad`` through the
+        rollout when the model's solver runs more than one iteration. The
+        forward result is the same.
       max_speed: joint speed [rad/s or m/s] above which an element is diverged.
       qpos: (nq,) initial configuration (default the model's; the actuated
         joints start at the plan's first point).
@@ -124,21 +132,31 @@ def rollout(
         )
     if lift_height and hand.palm_mocap_id is None:
         raise ValueError("lift_height needs a hand whose palm is a mocap body")
-    plan_end = float(np.max(np.asarray(plan.duration))) if lift_start is None else lift_start
+    traced = isinstance(plan.duration, jax.core.Tracer)
+    if traced and (horizon is None or (lift_height and lift_start is None)):
+        raise ValueError(
+            "rollout inside jit/grad needs a static horizon (and lift_start when lifting): "
+            "pass horizon=... [s]"
+        )
+    if lift_start is None:
+        plan_end = horizon if traced else float(np.max(np.asarray(plan.duration)))
+    else:
+        plan_end = lift_start
     if horizon is None:
         horizon = plan_end + (lift_duration + 0.2 if lift_height else 0.1)
     num_ticks = int(np.ceil(horizon / ctrl_dt / stride)) * stride
     config = Config(
-        float(ctrl_dt),
-        substeps,
-        num_ticks,
-        int(stride),
-        bool(velocity_feedforward),
-        float(plan_end),
-        float(lift_height),
-        float(lift_duration),
-        bool(remat),
-        float(max_speed),
+        ctrl_dt=float(ctrl_dt),
+        substeps=substeps,
+        num_ticks=num_ticks,
+        stride=int(stride),
+        velocity_feedforward=bool(velocity_feedforward),
+        lift_start=float(plan_end),
+        lift_height=float(lift_height),
+        lift_duration=float(lift_duration),
+        remat=bool(differentiable if remat is None else remat),
+        max_speed=float(max_speed),
+        differentiable=bool(differentiable),
     )
     batch = plan.batch_shape
     flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[len(batch) :]), plan)
@@ -155,6 +173,7 @@ def rollout(
 def _compiled(hand: Hand, config: Config):
     """One jitted batched rollout per hand and configuration."""
     gains = _position_gains(hand)
+    physics_step = _differentiable.step if config.differentiable else mjx.step
     palm_mocap = hand.palm_mocap_id
     object_qpos = hand.object_qpos_address
     fingertip_bodies = jnp.asarray(hand.fingertip_body_ids)
@@ -183,10 +202,11 @@ def _compiled(hand: Hand, config: Config):
                 mocap = mocap0.at[palm_mocap, 2].add(lift)
             else:
                 mocap = mocap0
-            new = data.replace(ctrl=ctrl, mocap_pos=mocap)
+            # Cotangents that come back non-finite from a diverging step stop here.
+            new = _finite_cotangent(data.replace(ctrl=ctrl, mocap_pos=mocap))
 
             def physics(d, _):
-                return mjx.step(model, d), None
+                return physics_step(model, d), None
 
             new, _ = jax.lax.scan(physics, new, None, length=config.substeps)
             bad = ~(jnp.all(jnp.isfinite(new.qpos)) & jnp.all(jnp.isfinite(new.qvel)))
@@ -283,6 +303,27 @@ def _position_gains(hand: Hand) -> tuple[jax.Array, jax.Array]:
             f"actuators of joints {bad} are not position actuators (biasprm[1] = -kp < 0 expected)"
         )
     return jnp.asarray(kp), jnp.asarray(kv)
+
+
+@jax.custom_vjp
+def _finite_cotangent(tree):
+    """Identity; in reverse mode, non-finite cotangents become zero."""
+    return tree
+
+
+def _finite_cotangent_fwd(tree):
+    return tree, None
+
+
+def _finite_cotangent_bwd(_, cotangent):
+    clean = jax.tree.map(
+        lambda g: jnp.where(jnp.isfinite(g), g, 0.0) if jnp.issubdtype(g.dtype, jnp.inexact) else g,
+        cotangent,
+    )
+    return (clean,)
+
+
+_finite_cotangent.defvjp(_finite_cotangent_fwd, _finite_cotangent_bwd)
 
 
 def _smooth_fraction(x: jax.Array) -> jax.Array:

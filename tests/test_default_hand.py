@@ -1,0 +1,161 @@
+"""The embedded three-finger hand: model, grasp and hold, MJX vs CPU MuJoCo, IK.
+
+One module-scoped rollout of a closing plan followed by a palm lift serves
+the physics tests (MJX compiles slowly on a CPU).
+"""
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+import lspb_jax
+import mjx_hand
+from mjx_hand.rollout import _smooth_fraction
+
+pytestmark = pytest.mark.timeout(1200)
+
+# Each finger closes along prox : mid : dist = 1 : 0.7 : 0.5 until it touches the
+# default sphere (found in CPU MuJoCo while tuning the model), plus 0.05 rad.
+CLOSED = np.array([0, 0, 0.51, 0.37, 0.28, 0.47, 0.34, 0.26, 0, 0.51, 0.37, 0.28], np.float32)
+CTRL_DT, STRIDE, HORIZON, LIFT, LIFT_START, LIFT_TIME = 0.01, 10, 1.8, 0.08, 0.9, 0.5
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return mjx_hand.Hand.load()
+
+
+@pytest.fixture(scope="module")
+def grasp(hand):
+    planned = lspb_jax.plan(
+        np.stack([np.zeros(12, np.float32), CLOSED])[None], np.array([[0.6]], np.float32), 8.0
+    )
+    out = mjx_hand.rollout(
+        hand,
+        planned,
+        ctrl_dt=CTRL_DT,
+        stride=STRIDE,
+        horizon=HORIZON,
+        lift_height=LIFT,
+        lift_start=LIFT_START,
+        lift_duration=LIFT_TIME,
+    )
+    return planned, out
+
+
+def test_model_structure(hand):
+    assert hand.joint_names == (
+        "wrist_rot",
+        "f1_abd",
+        "f1_prox",
+        "f1_mid",
+        "f1_dist",
+        "f2_prox",
+        "f2_mid",
+        "f2_dist",
+        "f3_abd",
+        "f3_prox",
+        "f3_mid",
+        "f3_dist",
+    )
+    assert hand.fingertip_names == ("f1_tip", "f2_tip", "f3_tip")
+    assert hand.palm_mocap_id is not None and hand.object_body_id is not None
+    m = hand.mj_model
+    assert m.ngeom < 40 and m.opt.timestep == 0.002
+    # Realistic sizes: links 3-5 cm, palm ~8 cm, the object 100 g.
+    assert np.isclose(m.body_mass[hand.object_body_id], 0.1)
+    for f in ("f1", "f2", "f3"):
+        prox = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{f}_middle")
+        assert prox < 0 or 0.025 <= np.linalg.norm(m.body_pos[prox]) <= 0.055
+    # Contacts only with the object: no finger-finger, finger-palm or finger-table pairs.
+    model_data = mujoco.MjData(m)
+    mujoco.mj_forward(m, model_data)
+    for i in range(m.ngeom):
+        for j in range(i + 1, m.ngeom):
+            can = (m.geom_contype[i] & m.geom_conaffinity[j]) or (
+                m.geom_contype[j] & m.geom_conaffinity[i]
+            )
+            if can:
+                bodies = {m.geom_bodyid[i], m.geom_bodyid[j]}
+                assert hand.object_body_id in bodies, (i, j)
+
+
+def test_variants_load(hand):
+    tendon = mjx_hand.Hand.load(tendon=True)
+    assert tendon.num_joints == 9 and "f1_dist" not in tendon.joint_names
+    assert len(tendon.coupled) == 3
+    q = np.linspace(0.1, 0.9, 9)
+    qpos = np.asarray(tendon.full_qpos(q))
+    for target, source, gain in tendon.coupled:
+        assert qpos[target] == pytest.approx(gain * qpos[source])
+    for shape, size in (("box", 0.025), ("cylinder", (0.03, 0.03))):
+        variant = mjx_hand.Hand.load(object_shape=shape, object_size=size, object_mass=0.2)
+        geom = variant.mj_model.body_geomadr[variant.object_body_id]
+        assert variant.mj_model.geom_type[geom] == int(
+            getattr(mujoco.mjtGeom, f"mjGEOM_{shape.upper()}")
+        )
+
+
+def test_closing_plan_grasps_and_holds(hand, grasp):
+    planned, out = grasp
+    assert not np.any(out.diverged)
+    time = np.asarray(out.time)
+    closed = np.argmin(np.abs(time - 0.9))  # after the close, before the lift
+    force = np.asarray(out.contact_force[0])
+    assert np.all(force[closed] > 0.5), force[closed]  # every fingertip presses on the object
+    relative = np.asarray(out.object_pos[0] - out.palm_pos[0])
+    lifted = np.asarray(out.palm_pos[0, -1, 2] - out.palm_pos[0, closed, 2])
+    assert lifted == pytest.approx(LIFT, abs=5e-3)
+    # Held: the object rose with the palm and stayed within 5 mm of its place in the hand.
+    assert np.linalg.norm(relative[-1] - relative[closed]) < 5e-3
+    assert np.all(force[-1] > 0.5)
+    # Tracking in free motion (before the fingers meet the object) within 0.01 rad;
+    # in contact the targets lie 0.05 rad past the object, which blocks the fingers.
+    assert np.max(np.asarray(out.tracking_error[0, time < 0.45])) < 0.01
+
+
+def test_rollout_matches_cpu_mujoco(hand, grasp):
+    planned, out = grasp
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(hand.full_qpos(np.asarray(planned.points[0, 0])))
+    d.ctrl[hand.actuator_ids] = np.asarray(planned.points[0, 0])
+    mujoco.mj_forward(m, d)
+    mocap0 = d.mocap_pos.copy()
+    ticks = int(round(HORIZON / CTRL_DT))
+    reference = lspb_jax.realtime_stream(jax.tree.map(lambda x: x[0], planned), CTRL_DT, ticks)
+    substeps = int(round(CTRL_DT / m.opt.timestep))
+    q, objects = [], []
+    for k in range(ticks):
+        d.ctrl[hand.actuator_ids] = np.asarray(reference.q[k])
+        lift = LIFT * float(_smooth_fraction((k * CTRL_DT - LIFT_START) / LIFT_TIME))
+        d.mocap_pos[:] = mocap0
+        d.mocap_pos[hand.palm_mocap_id, 2] += lift
+        for _ in range(substeps):
+            mujoco.mj_step(m, d)
+        if (k + 1) % STRIDE == 0:
+            q.append(d.qpos[hand.qpos_ids].copy())
+            objects.append(d.qpos[hand.object_qpos_address : hand.object_qpos_address + 3].copy())
+    # float32 MJX vs float64 C MuJoCo through contact, grasp and lift.
+    np.testing.assert_allclose(out.q[0], np.array(q), atol=1e-3)  # [rad]
+    np.testing.assert_allclose(out.object_pos[0], np.array(objects), atol=1e-3)  # [m]
+
+
+def test_ik_reaches_targets_on_the_object(hand):
+    rng = np.random.default_rng(1)
+    lower, upper = hand.joint_ranges[:, 0], hand.joint_ranges[:, 1]
+    q_true = rng.uniform(lower * 0.5, upper * 0.5 + 0.2 * (upper > 1), (3, 12)).clip(lower, upper)
+    targets = np.stack([np.asarray(mjx_hand.fingertip_positions(hand, q)) for q in q_true])
+    result = mjx_hand.solve_ik(hand, targets, iterations=80)
+    assert np.all(np.asarray(result.residual) < 1e-3), result.residual
+    # In the object's frame: the same targets, expressed relative to the object.
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = hand.qpos0
+    mujoco.mj_forward(m, d)
+    position = d.xpos[hand.object_body_id]
+    rotation = d.xmat[hand.object_body_id].reshape(3, 3)
+    local = np.einsum("ji,bfj->bfi", rotation, targets - position)
+    again = mjx_hand.solve_ik(hand, local, frame="object", iterations=80)
+    assert np.all(np.asarray(again.residual) < 1e-3)
