@@ -8,6 +8,7 @@ from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
 from mjx_hand.ik import IKResult, fingertip_positions, solve_ik
 from mjx_hand.model import DEFAULT_MODEL, Hand
 from mjx_hand.rollout import Rollout, rollout
+from mjx_hand.task import Task, default_task
 
 __all__ = [
     "DEFAULT_MODEL",
@@ -17,6 +18,8 @@ __all__ = [
     "Hand",
     "IKResult",
     "Rollout",
+    "Task",
+    "default_task",
     "fingertip_positions",
     "grasp_cost",
     "rollout",

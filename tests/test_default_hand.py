@@ -159,3 +159,16 @@ def test_ik_reaches_targets_on_the_object(hand):
     local = np.einsum("ji,bfj->bfi", rotation, targets - position)
     again = mjx_hand.solve_ik(hand, local, frame="object", iterations=80)
     assert np.all(np.asarray(again.residual) < 1e-3)
+
+
+def test_default_task_puts_fingertips_on_the_object(hand):
+    task = mjx_hand.default_task(hand)
+    assert task.points.shape == (3, 12) and task.durations.shape == (2,)
+    assert np.all(lspb_jax.plan(task.points, task.durations, task.accels).feasible)
+    # Targets on the sphere's equator, 2 mm inside its surface (the press depth).
+    centre = hand.qpos0[hand.object_qpos_address : hand.object_qpos_address + 3]
+    np.testing.assert_allclose(
+        np.linalg.norm(task.targets - centre, axis=1), 0.03 - 0.002, atol=1e-6
+    )
+    # Reached within 2 mm (the outer fingers' abduction limit stops them short).
+    assert np.all(task.residual < 2e-3), task.residual
