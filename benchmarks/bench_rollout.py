@@ -47,8 +47,10 @@ def main(argv=None):
     ctrl_dt = 5 * hand.timestep
     rng = np.random.default_rng(0)
     points = np.stack([np.zeros(12, np.float32), CLOSED])[None].repeat(B, 0)
-    accels = rng.uniform(6.0, 20.0, (B, 2, 12)).astype(np.float32)
-    plan = lspb_jax.plan(points, np.full((B, 1), 0.3, np.float32), accels)
+    durations = np.full((B, 1), 0.3, np.float32)
+    bounds = np.asarray(lspb_jax.accel_bounds(points, durations)) + 1.0
+    accels = (bounds * rng.uniform(1.2, 3.0, (B, 2, 12))).astype(np.float32)
+    plan = lspb_jax.plan(points, durations, accels)
     horizon = steps * hand.timestep
 
     def ours():
