@@ -191,14 +191,10 @@ class Hand:
                     "the model has no actuators: pass a model with one position actuator per planned joint"
                 )
         else:
-            joints = []
-            for joint in actuated_joints:
-                j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, joint)
-                if j < 0:
-                    raise ValueError(f"actuated joint {joint!r} is not in the model")
+            joints = _lookup(m, mujoco.mjtObj.mjOBJ_JOINT, actuated_joints, "actuated joint")
+            for joint, j in zip(actuated_joints, joints, strict=True):
                 if j not in joint_of_actuator:
                     raise ValueError(f"actuated joint {joint!r} has no actuator driving it")
-                joints.append(j)
         for j in joints:
             if m.jnt_type[j] not in (
                 int(mujoco.mjtJoint.mjJNT_HINGE),
@@ -220,12 +216,7 @@ class Hand:
                     "no fingertip sites found (none has 'tip' in its name): pass fingertips=(site names)"
                 )
         else:
-            sites = []
-            for site in fingertips:
-                s = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site)
-                if s < 0:
-                    raise ValueError(f"fingertip site {site!r} is not in the model")
-                sites.append(s)
+            sites = _lookup(m, mujoco.mjtObj.mjOBJ_SITE, fingertips, "fingertip site")
 
         # Free bodies that carry actuated joints below them belong to the hand (a
         # floating base welded to a mocap body); the others are objects.
@@ -242,9 +233,7 @@ class Hand:
             and int(m.jnt_bodyid[j]) not in hand_bodies
         ]
         if object_body is not None:
-            body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, object_body)
-            if body < 0:
-                raise ValueError(f"object body {object_body!r} is not in the model")
+            (body,) = _lookup(m, mujoco.mjtObj.mjOBJ_BODY, (object_body,), "object body")
             if body not in free_bodies:
                 raise ValueError(f"object body {object_body!r} has no free joint")
         elif len(free_bodies) > 1:
@@ -262,9 +251,7 @@ class Hand:
             object_qpos = int(m.jnt_qposadr[free[0]])
 
         if palm_body is not None:
-            palm = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, palm_body)
-            if palm < 0:
-                raise ValueError(f"palm body {palm_body!r} is not in the model")
+            (palm,) = _lookup(m, mujoco.mjtObj.mjOBJ_BODY, (palm_body,), "palm body")
         else:
             mocap = [b for b in range(m.nbody) if m.body_mocapid[b] >= 0]
             palm = (
@@ -309,6 +296,17 @@ class Hand:
             coupled=tuple(coupled),
             tendon=tendon,
         )
+
+
+def _lookup(m: mujoco.MjModel, kind, names, what: str) -> list[int]:
+    """Ids of named model elements; a ValueError naming the first missing one."""
+    ids = []
+    for element in names:
+        index = mujoco.mj_name2id(m, kind, element)
+        if index < 0:
+            raise ValueError(f"{what} {element!r} is not in the model")
+        ids.append(index)
+    return ids
 
 
 def _common_root(m: mujoco.MjModel, bodies: list[int]) -> int:
