@@ -92,3 +92,9 @@ def step(model: mjx.Model, data: mjx.Data) -> mjx.Data:
     """``mjx.step`` with a fixed-iteration, reverse-differentiable constraint solver."""
     with _fixed_iteration_solver(int(model.opt.iterations)):
         return mjx.step(model, data)
+
+
+def forward(model: mjx.Model, data: mjx.Data) -> mjx.Data:
+    """``mjx.forward`` with the fixed-iteration, reverse-differentiable constraint solver."""
+    with _fixed_iteration_solver(int(model.opt.iterations)):
+        return mjx.forward(model, data)

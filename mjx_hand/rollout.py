@@ -174,6 +174,7 @@ def _compiled(hand: Hand, config: Config):
     """One jitted batched rollout per hand and configuration."""
     gains = _position_gains(hand)
     physics_step = _differentiable.step if config.differentiable else mjx.step
+    physics_forward = _differentiable.forward if config.differentiable else mjx.forward
     palm_mocap = hand.palm_mocap_id
     object_qpos = hand.object_qpos_address
     fingertip_bodies = jnp.asarray(hand.fingertip_body_ids)
@@ -183,7 +184,7 @@ def _compiled(hand: Hand, config: Config):
         data = mjx.make_data(model)
         qpos = hand.full_qpos(plan.points[0], base)
         data = data.replace(qpos=qpos, ctrl=data.ctrl.at[hand.actuator_ids].set(plan.points[0]))
-        data = mjx.forward(model, data)
+        data = physics_forward(model, data)
         mocap0 = data.mocap_pos
         state = lspb_jax.realtime_init(plan)
 

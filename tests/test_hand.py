@@ -194,7 +194,11 @@ def test_grasp_cost_terms(gripper, rolled):
 
 def test_velocity_feedforward_reduces_lag(gripper, rolled):
     plans, out = rolled
-    fed = mjx_hand.rollout(gripper, plans, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE, velocity_feedforward=True)
+    fed = mjx_hand.rollout(
+        gripper, plans, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE, velocity_feedforward=True
+    )
     moving = np.asarray(out.time) < 0.5  # while the plan moves
-    assert np.max(np.asarray(fed.tracking_error)[:, moving]) < np.max(np.asarray(out.tracking_error)[:, moving])
+    assert np.max(np.asarray(fed.tracking_error)[:, moving]) < np.max(
+        np.asarray(out.tracking_error)[:, moving]
+    )
     np.testing.assert_allclose(fed.q[:, -1], out.q[:, -1], atol=2e-3)  # same end pose
