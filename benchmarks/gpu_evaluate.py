@@ -5,12 +5,13 @@ For B in {1, 64, 1024, 16384, 65536}, J = 12, n = 5, T = 1000, float32: time
 qdd: 3 B T J 4), and compare with a device-to-device copy (``x * 1.0001``
 over 2 GiB, read + write) measured in the same process on the same card.
 
-    python benchmarks/gpu_evaluate.py [--sizes 1,64,1024,16384,65536]
+    python benchmarks/gpu_evaluate.py [--sizes 1,64,1024,16384,65536] [--smoke]
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
 import sys
 import time
@@ -39,15 +40,25 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--sizes", default="1,64,1024,16384,65536")
     parser.add_argument("--samples", type=int, default=1000)
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes (CI; runs on CPU too)")
     args = parser.parse_args(argv)
+    copy_size = 2**29  # float32: 2 GiB
+    if args.smoke:
+        args.sizes, args.samples, copy_size = "1,64", 100, 2**22
     device = jax.devices()[0]
-    print(f"# {device.device_kind} ({device.platform}), jax {jax.__version__}")
-    x = jnp.ones((2**29,), jnp.float32)  # 2 GiB
+    print(
+        f"# {device.device_kind} ({device.platform}), jax {jax.__version__}; "
+        f"{datetime.date.today().isoformat()}; J=12, n=5, T={args.samples}, float32"
+    )
+    x = jnp.ones((copy_size,), jnp.float32)
     copy = jax.jit(lambda x: x * 1.0001)
     copy_s = timed(copy, x)
     copy_bw = 2 * x.nbytes / copy_s
     del x
-    print(f"# device copy x*1.0001 over 2 GiB: {copy_bw / 1e9:.0f} GB/s (read + write)")
+    print(
+        f"# device copy x*1.0001 over {copy_size * 4 / 2**30:.3g} GiB: {copy_bw / 1e9:.0f} GB/s "
+        "(read + write)"
+    )
     print(
         "| B | compile [s] | run [ms] | G joint-samples/s | write GB/s | fraction of copy bandwidth |"
     )

@@ -4,11 +4,12 @@ Random 12-joint plans through 11 via points (10 segments of 1 s, |q| <= 1.5
 rad), sampled at 1 kHz; the same inputs planned and evaluated in float64
 (JAX with x64) are the reference.
 
-    python benchmarks/precision.py
+    python benchmarks/precision.py [--smoke]
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 
@@ -21,9 +22,12 @@ import reference  # noqa: E402
 import lspb_jax  # noqa: E402
 
 
-def main():
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--smoke", action="store_true", help="4 plans instead of 64 (CI)")
+    args = parser.parse_args(argv)
     rng = np.random.default_rng(0)
-    batch, n, joints = 64, 11, 12
+    batch, n, joints = (4 if args.smoke else 64), 11, 12
     points = rng.uniform(-1.5, 1.5, (batch, n, joints))
     durations = np.ones((batch, n - 1))
     accels = reference.feasible_accels(points, durations, rng.uniform(1.2, 3.0, (batch, n, joints)))

@@ -1,126 +1,139 @@
-"""The main demo: plan a grasp on the embedded three-finger hand and roll it out in MJX.
+"""The main demo: sweep blend accelerations on the embedded hand, then tune from the sweep's median.
 
 1. Inverse kinematics puts the fingertips on the object (the default task):
-   via points pre-grasp -> approach -> grasp.
-2. Craig's LSPB plan through them; a small batch of blend-acceleration
-   settings (a mini sweep) rolled out at once in MJX, then the palm lifts.
-3. Prints a table per setting (grasp cost terms, fingertip forces, whether the
-   object was held) and saves plots to results/demo/<timestamp>/.
+   via points pre-grasp -> approach -> grasp, an LSPB plan through them.
+2. A small sweep: a 3 x 3 grid of two blend-acceleration factors, every
+   setting rolled out at once in MJX (closing, palm lift, hold) and scored
+   by the grasp cost.
+3. A short gradient tuning of every blend acceleration and segment duration
+   from the sweep's median setting (Adam, feasible at every step).
+4. A summary table; plots and metrics in results/demo/<timestamp>/.
 
-    python experiments/demo.py [--batch 4] [--out results/demo]
+    python experiments/demo.py [--grid 3] [--steps 8]
 """
 
 from __future__ import annotations
 
-import argparse
-import datetime
-import json
+import dataclasses
 import os
-import time
-import warnings
 
-import matplotlib
-
-matplotlib.use("Agg")
-import jax  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-import lspb_jax  # noqa: E402
-import mjx_hand  # noqa: E402
+import _common
+import numpy as np
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument(
-        "--batch", type=int, default=4, help="acceleration settings rolled out at once"
-    )
-    parser.add_argument("--out", default=os.path.join("results", "demo"))
-    args = parser.parse_args(argv)
-    warnings.simplefilter("ignore")
-    started = time.perf_counter()
-    folder = os.path.join(args.out, datetime.datetime.now().strftime("%Y%m%d-%H%M%S"))
-    os.makedirs(folder, exist_ok=True)
+    p = _common.parser(__doc__, "demo")
+    p.add_argument("--grid", type=int, default=3, help="sweep points per axis")
+    p.add_argument("--steps", type=int, default=8, help="tuning steps")
+    p.add_argument("--learning-rate", type=float, default=0.05)
+    args = p.parse_args(argv)
+    folder = _common.start(args)
+    clock = _common.Clock()
 
-    hand = mjx_hand.Hand.load()
-    task = mjx_hand.default_task(hand)
-    print(
-        f"IK residuals [mm]: approach {np.round(task.residual[0] * 1e3, 3)}, grasp {np.round(task.residual[1] * 1e3, 3)}"
-    )
-    scales = np.linspace(1.0, 3.0, args.batch, dtype=np.float32)  # blend accelerations x bound
-    accels = task.accels[None] * scales[:, None, None]
-    plan = lspb_jax.plan(
-        task.points[None].repeat(args.batch, 0), task.durations[None].repeat(args.batch, 0), accels
-    )
-    lift_start = float(task.durations.sum()) + 0.2
-    out = mjx_hand.rollout(
-        hand,
-        plan,
-        ctrl_dt=0.01,
-        stride=5,
-        lift_height=0.06,
-        lift_start=lift_start,
-        lift_duration=0.4,
-        horizon=lift_start + 0.6,
-    )
-    targets = np.broadcast_to(task.targets, (args.batch, *task.targets.shape))
-    cost = mjx_hand.grasp_cost(plan, out, targets)
-    time_axis = np.asarray(out.time)
-    before_lift = np.argmin(np.abs(time_axis - lift_start))
-    relative = np.asarray(out.object_pos - out.palm_pos)
-    drift = np.linalg.norm(relative[:, -1] - relative[:, before_lift], axis=-1)
+    import jax
+
+    import lspb_jax
+    from mjx_hand.sweep import sweep
+    from mjx_hand.tune import tune
+
+    hand, task, objective = _common.setup(args)
+    residual = np.round(task.residual * 1e3, 2)
+    print(f"IK residuals [mm]: approach {residual[0].tolist()}, grasp {residual[1].tolist()}")
+    axes = _common.acceleration_axes(task, 1.0, 4.0)
+    forward = dataclasses.replace(objective, differentiable=False)
+    started = clock()
+    swept = sweep(
+        forward, axes, num=args.grid**2, method="grid", durations=task.durations,
+        accels=task.accels, out=os.path.join(folder, "sweep.csv"),
+    )  # fmt: skip
+    sweep_s = clock() - started
+    median = swept.median
+    started = clock()
+    tuned = tune(
+        objective, swept.durations[median][None], swept.accels[median][None], steps=args.steps,
+        learning_rate=args.learning_rate, checkpoint=os.path.join(folder, "tune.npz"),
+    )  # fmt: skip
+    tune_s = clock() - started
+    history = tuned.history
+    best_step = int(tuned.best_step[0])
+
     rows = []
-    print(
-        "| accel x bound | total cost | arrival [mm] | forces at grasp [N] | object drift in hold [mm] | held |"
-    )
-    print("|---|---|---|---|---|---|")
-    for b in range(args.batch):
-        force = np.asarray(out.contact_force[b, before_lift])
-        held = bool(drift[b] < 5e-3 and np.all(np.asarray(out.contact_force[b, -1]) > 0.1))
+    for label, index in (("sweep best", swept.best), ("sweep median", median)):
         rows.append(
-            dict(
-                scale=float(scales[b]),
-                total=float(cost.total[b]),
-                forces=force.tolist(),
-                drift=float(drift[b]),
-                held=held,
-                **{k: float(v[b]) for k, v in cost.terms.items()},
-            )
-        )
+            (label, swept.values[index], swept.durations[index], swept.total[index],
+             {k: v[index] for k, v in swept.terms.items()})
+        )  # fmt: skip
+    rows.append(
+        (f"tuned from median ({args.steps} steps)", None, tuned.durations[0], tuned.total[0],
+         {k: history[k][best_step, 0] for k in objective.weights})
+    )  # fmt: skip
+    print()
+    print(
+        "| setting | accel factors (start, later) | durations [s] | total cost | arrival [mm] | contact | object drift in hold beyond 5 mm [mm] | duration [s] |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    table = []
+    for label, values, durations, total, terms in rows:
+        factors = "-" if values is None else f"{values[0]:.2f}, {values[1]:.2f}"
+        drift = np.sqrt(terms["hold"]) * 1e3
         print(
-            f"| {scales[b]:.2f} | {float(cost.total[b]):.3f} | {np.sqrt(float(cost.terms['arrival'][b])) * 1e3:.2f} "
-            f"| {np.round(force, 2).tolist()} | {drift[b] * 1e3:.2f} | {held} |"
+            f"| {label} | {factors} | {np.round(durations, 3).tolist()} | {total:.4g} "
+            f"| {np.sqrt(terms['arrival']) * 1e3:.2f} | {terms['contact']:.3f} "
+            f"| {drift:.2f} | {terms['duration']:.3f} |"
         )
-    with open(os.path.join(folder, "metrics.json"), "w") as f:
-        json.dump(
-            {"rows": rows, "jax": jax.__version__, "device": str(jax.devices()[0])}, f, indent=2
-        )
+        table.append({"setting": label, "total": total, "durations": durations, **terms})
+    wall = clock()
+    metrics = {
+        "rows": table,
+        "sweep_settings": len(swept.total),
+        "sweep_seconds_including_compile": sweep_s,
+        "tune_steps": tuned.steps,
+        "tune_seconds_including_compile": tune_s,
+        "tuning_lowered_the_median_cost_by": float(history["total"][0, 0] - tuned.total[0]),
+        "wall_seconds": wall,
+        "device": str(jax.devices()[0].device_kind),
+    }
+    _common.write_json(os.path.join(folder, "metrics.json"), metrics)
+    plot(folder, swept, axes, history, objective, task, tuned, median, lspb_jax)
+    print(
+        f"\nsweep {sweep_s:.1f} s, tuning {tune_s:.1f} s (both with compile); wall time {wall:.1f} s"
+    )
+    print(f"plots (sweep_and_tuning.png, plans.png) and metrics in {folder}")
 
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
-    t = np.linspace(0, float(plan.duration[0]) + 0.1, 400, dtype=np.float32)
-    sample = lspb_jax.evaluate(jax.tree.map(lambda x: x[0], plan), t)
-    for ax, values, label in zip(
-        axes, sample, ("q [rad]", "qd [rad/s]", "qdd [rad/s$^2$]"), strict=True
-    ):
-        ax.plot(t, np.asarray(values))
-        ax.set_ylabel(label)
-    axes[0].set_title("LSPB plan of the 12 joints (pre-grasp -> approach -> grasp)")
-    axes[-1].set_xlabel("t [s]")
+
+def plot(folder, swept, axes, history, objective, task, tuned, median, lspb_jax):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
+    side = int(round(np.sqrt(len(swept.total))))
+    grid = swept.total.reshape(side, side).T
+    mesh = left.pcolormesh(
+        np.unique(swept.values[:, 0]), np.unique(swept.values[:, 1]), grid, shading="nearest"
+    )
+    fig.colorbar(mesh, ax=left, label="grasp cost")
+    left.set_xlabel(f"{axes[0].name} factor")
+    left.set_ylabel(f"{axes[1].name} factor")
+    left.set_title("sweep")
+    steps = np.arange(len(history["total"]))
+    right.plot(steps, history["total"][:, 0], "k", lw=2, label="total")
+    for name, weight in objective.weights.items():
+        if np.any(history[name][:, 0] > 0):
+            right.plot(steps, weight * history[name][:, 0], lw=1, label=f"{weight:g} x {name}")
+    right.set_yscale("log")
+    right.set_xlabel("tuning step")
+    right.set_title("tuning from the sweep's median")
+    right.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(folder, "plan.png"), dpi=110)
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
-    for b in range(args.batch):
-        axes[0].plot(
-            time_axis, np.asarray(out.contact_force[b]).sum(-1), label=f"accel x{scales[b]:.2f}"
-        )
-        axes[1].plot(time_axis, np.asarray(out.object_pos[b, :, 2]) * 1e3)
-    axes[0].set_ylabel("fingertip force [N]")
-    axes[1].set_ylabel("object height [mm]")
-    axes[1].set_xlabel("t [s]")
-    axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(os.path.join(folder, "rollout.png"), dpi=110)
-    print(f"wall time {time.perf_counter() - started:.1f} s; plots and metrics in {folder}")
+    fig.savefig(os.path.join(folder, "sweep_and_tuning.png"), dpi=110)
+    plt.close(fig)
+    plans = {
+        "sweep median": lspb_jax.plan(task.points, swept.durations[median], swept.accels[median]),
+        "tuned": lspb_jax.plan(tuned.points[0], tuned.durations[0], tuned.accels[0]),
+    }
+    _common.plot_profiles(os.path.join(folder, "plans.png"), plans, "q, qd, qdd of the 12 joints")
 
 
 if __name__ == "__main__":

@@ -141,6 +141,8 @@ def accels_to_params(
 
     Accelerations the parametrization cannot reach (at or below
     ``bound * (1 + margin) + accel_floor``) map to a large negative parameter.
+    Where a bound is zero (the blend changes no velocity, e.g. a joint at
+    rest), every parameter maps to ``accel_floor`` and the result is 0.
     """
     points, durations = jnp.asarray(points), jnp.asarray(durations)
     accels = jnp.broadcast_to(
@@ -151,9 +153,11 @@ def accels_to_params(
     else:
         ends = jnp.concatenate([accels[..., :1, :], accels[..., -1:, :]], axis=-2)
         bounds = accel_bounds(points, durations, ends, blend_fraction=blend_fraction)
-    safe_bounds = jnp.where(bounds > 0, bounds, 1.0)
-    factor = jnp.where(bounds > 0, (accels - accel_floor) / safe_bounds, jnp.inf)
-    return _inverse_softplus(factor - 1.0 - margin)
+    moving = bounds > 0
+    safe_bounds = jnp.where(moving, bounds, 1.0)
+    factor = jnp.where(moving, (accels - accel_floor) / safe_bounds, 1.0 + margin)
+    # A zero bound (no velocity change) gives accel_floor for every parameter: 0 stands for all.
+    return jnp.where(moving, _inverse_softplus(factor - 1.0 - margin), 0.0)
 
 
 def _inverse_softplus(y: jax.Array) -> jax.Array:

@@ -1,27 +1,39 @@
 """mjx_hand: LSPB plans on a dexterous hand in MuJoCo MJX.
 
 The embedded three-finger hand (or any MJCF hand), batched inverse
-kinematics, batched rollouts of :mod:`lspb_jax` plans, and a grasp cost.
+kinematics, batched rollouts of :mod:`lspb_jax` plans, a grasp cost, batch
+sweeps (:func:`sweep`) and gradient tuning (:func:`tune`) of an
+:class:`Objective`.
 """
 
 from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
 from mjx_hand.ik import IKResult, fingertip_positions, solve_ik
 from mjx_hand.model import DEFAULT_MODEL, Hand
+from mjx_hand.objective import Evaluation, Objective
 from mjx_hand.rollout import Rollout, rollout
+from mjx_hand.sweep import Axis, SweepResult, sweep
 from mjx_hand.task import Task, default_task
+from mjx_hand.tune import TuneResult, tune
 
 __all__ = [
+    "Axis",
     "DEFAULT_MODEL",
     "DEFAULT_WEIGHTS",
     "TERMS",
     "Cost",
+    "Evaluation",
     "Hand",
     "IKResult",
+    "Objective",
     "Rollout",
+    "SweepResult",
     "Task",
+    "TuneResult",
     "default_task",
     "fingertip_positions",
     "grasp_cost",
     "rollout",
     "solve_ik",
+    "sweep",
+    "tune",
 ]

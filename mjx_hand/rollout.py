@@ -177,7 +177,7 @@ def _compiled(hand: Hand, config: Config):
     physics_forward = _differentiable.forward if config.differentiable else mjx.forward
     palm_mocap = hand.palm_mocap_id
     object_qpos = hand.object_qpos_address
-    fingertip_bodies = jnp.asarray(hand.fingertip_body_ids)
+    fingertip_bodies = np.asarray(hand.fingertip_body_ids)  # NumPy: _compiled may run under a trace
     object_body = -1 if hand.object_body_id is None else hand.object_body_id
 
     def one(model, plan, base):
@@ -303,7 +303,7 @@ def _position_gains(hand: Hand) -> tuple[jax.Array, jax.Array]:
         raise ValueError(
             f"actuators of joints {bad} are not position actuators (biasprm[1] = -kp < 0 expected)"
         )
-    return jnp.asarray(kp), jnp.asarray(kv)
+    return np.asarray(kp), np.asarray(kv)
 
 
 @jax.custom_vjp

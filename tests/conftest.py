@@ -8,9 +8,9 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
-jax.config.update(
-    "jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache")
-)
+# No persistent compilation cache in the test process: with jax 0.9.2, serializing the
+# tuning step's executable late in a full run crashed the interpreter (twice, in
+# compilation_cache.put/get_executable_and_time). Subprocess tests share one among themselves.
 
 settings.register_profile(
     "default",

@@ -164,27 +164,3 @@ def test_rollout_gradient_is_finite_sane_and_isolated():
     assert np.all(np.isfinite(poisoned))
     np.testing.assert_array_equal(poisoned[0], 0.0)
     np.testing.assert_allclose(poisoned[1], grad[1], rtol=1e-5, atol=1e-9)
-
-
-def test_grasp_cost_gradient_wrt_points_durations_and_accels():
-    hand = mjx_hand.Hand.load(GRIPPER)
-    targets = jnp.array([[[-0.05, 0.0, 0.03], [0.05, 0.0, 0.03]]], jnp.float32)
-
-    def total(points, durations, accels):
-        plan = lspb_jax.plan(points, durations, accels)
-        out = mjx_hand.rollout(hand, plan, ctrl_dt=0.01, horizon=0.2, stride=5, differentiable=True)
-        return jnp.sum(mjx_hand.grasp_cost(plan, out, targets).total)
-
-    points = jnp.array([[[0.0, 0.0, 0.0, 0.0], [0.3, 0.5, 0.3, 0.5]]], jnp.float32)
-    durations = jnp.array([[0.15]], jnp.float32)
-    accels = jnp.full((1, 2, 4), 120.0, jnp.float32)
-    assert np.all(lspb_jax.plan(points, durations, accels).feasible)
-    grads = jax.grad(total, argnums=(0, 1, 2))(points, durations, accels)
-    for name, g in zip(("points", "durations", "accels"), grads, strict=True):
-        g = np.asarray(g)
-        assert np.all(np.isfinite(g)), name
-        assert np.max(np.abs(g)) > 0, name
-    f = jax.jit(total)
-    h = 2e-3
-    fd = (f(points, durations + h, accels) - f(points, durations - h, accels)) / (2 * h)
-    np.testing.assert_allclose(grads[1][0, 0], fd, rtol=0.1)

@@ -66,3 +66,24 @@ def test_bounds_are_tight_for_two_points():
     # n = 2: the bound is the single-segment minimum itself.
     bounds = lspb_jax.accel_bounds(np.array([[0.0], [1.0]]), np.array([2.0]))
     np.testing.assert_allclose(bounds[:, 0], [1.0, 1.0])
+
+
+def test_round_trip_with_joints_at_rest():
+    # Joint 1 holds still over the last segment, joint 0 never moves: zero bounds there.
+    points = np.array([[0.0, 0.0, 0.1], [0.0, -0.4, 0.3], [0.0, -0.4, 0.5]], np.float32)
+    durations = np.array([0.4, 0.3], np.float32)
+    accels = 2.0 * np.asarray(lspb_jax.accel_bounds(points, durations)) + 1.0
+    theta = lspb_jax.accels_to_params(points, durations, accels)
+    assert np.all(np.isfinite(theta))
+    back = np.asarray(lspb_jax.accels_from_params(points, durations, theta))
+    assert np.all(np.isfinite(back)) and np.all(back > 0)
+    assert np.all(lspb_jax.plan(points, durations, back).feasible)
+    # Where the joint moves, the round trip is exact; where it rests, the plan is unchanged.
+    moving = np.asarray(lspb_jax.accel_bounds(points, durations, accels[[0, -1]])) > 0
+    np.testing.assert_allclose(back[moving], accels[moving], rtol=1e-5)
+    t = np.linspace(0, 0.7, 50, dtype=np.float32)
+    np.testing.assert_allclose(
+        lspb_jax.evaluate(lspb_jax.plan(points, durations, back), t).q,
+        lspb_jax.evaluate(lspb_jax.plan(points, durations, accels), t).q,
+        atol=1e-6,
+    )

@@ -1,0 +1,174 @@
+"""What the experiment scripts share: arguments, results folders, the environment, files.
+
+Every script writes to ``<out>/<name>/`` (``name`` defaults to a timestamp):
+``config.json`` (its arguments), ``metrics.json``, ``env.json`` (package
+versions, device), arrays (npz/CSV) and plots (PNG). An existing folder is
+refused, so nothing is overwritten; files are written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib.metadata
+import json
+import os
+import platform
+import sys
+import time
+import warnings
+
+import numpy as np
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+sys.path.insert(0, ROOT)
+# The test suite's persistent compilation cache: repeated runs skip MJX compiles.
+JAX_CACHE = os.path.join(ROOT, ".jax_cache")
+
+from lspb_jax.io import _atomic_write  # noqa: E402
+
+
+def parser(doc: str, experiment: str) -> argparse.ArgumentParser:
+    """The arguments every experiment takes."""
+    p = argparse.ArgumentParser(
+        description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--quick", action="store_true", help="small sizes: a few minutes on a 2-core CPU"
+    )
+    p.add_argument("--model", default=None, help="MJCF hand (default: the embedded hand)")
+    p.add_argument("--out", default=os.path.join("results", experiment), help="results root")
+    p.add_argument("--name", default=None, help="results subfolder (default: a timestamp)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--lift-height",
+        type=float,
+        default=None,
+        help="palm lift [m] (default 0.06 with a mocap palm)",
+    )
+    p.add_argument("--jax-cache", default=JAX_CACHE, help="compilation cache ('' for none)")
+    return p
+
+
+def start(args) -> str:
+    """Set up JAX and warnings, and create the results folder (refusing an existing one)."""
+    warnings.simplefilter("ignore")
+    import jax
+
+    if args.jax_cache:
+        jax.config.update("jax_compilation_cache_dir", args.jax_cache)
+    name = args.name or datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    folder = os.path.join(args.out, name)
+    if os.path.exists(folder):
+        raise SystemExit(f"error: results folder {folder} exists; pass another --name or --out")
+    os.makedirs(folder)
+    write_json(os.path.join(folder, "config.json"), vars(args))
+    write_json(os.path.join(folder, "env.json"), environment())
+    return folder
+
+
+def environment() -> dict:
+    import jax
+
+    versions = {}
+    for package in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "scipy", "lspb-jax"):
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = None
+    return {
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "devices": [f"{d.platform}:{d.device_kind}" for d in jax.devices()],
+        "packages": versions,
+        "date": datetime.datetime.now().isoformat(timespec="seconds"),
+    }
+
+
+def write_json(path: str, data) -> None:
+    _atomic_write(path, lambda f: json.dump(_plain(data), f, indent=2), binary=False)
+
+
+def save_arrays(path: str, **arrays) -> None:
+    _atomic_write(
+        path, lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}), True
+    )
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return float(x) if np.isfinite(x) else str(float(x))
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def setup(args, *, differentiable: bool = True):
+    """The hand, its default task and the objective (lift when the palm is a mocap body)."""
+    import mjx_hand
+    from mjx_hand.objective import Objective
+
+    hand = mjx_hand.Hand.load(args.model)
+    task = mjx_hand.default_task(hand)
+    lift = args.lift_height
+    if lift is None:
+        lift = 0.06 if hand.palm_mocap_id is not None else 0.0
+    objective = Objective.create(hand, task, lift_height=lift, differentiable=differentiable)
+    return hand, task, objective
+
+
+def acceleration_axes(task, low: float, high: float):
+    """Two factors on the blend accelerations: the start blend, and every later blend."""
+    from mjx_hand.sweep import Axis
+
+    n = task.points.shape[0]
+    return (
+        Axis("start_blend", low, high, points=(0,)),
+        Axis("later_blends", low, high, points=tuple(range(1, n))),
+    )
+
+
+class Clock:
+    """Wall time since creation [s]."""
+
+    def __init__(self):
+        self.started = time.perf_counter()
+
+    def __call__(self) -> float:
+        return time.perf_counter() - self.started
+
+
+def plot_profiles(path: str, plans: dict, title: str) -> None:
+    """q, qd, qdd of one plan per label (a Plan without batch dimensions each)."""
+    import jax
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import lspb_jax
+
+    fig, axes = plt.subplots(3, len(plans), sharex=True, squeeze=False, figsize=(5 * len(plans), 7))
+    for c, (label, plan) in enumerate(plans.items()):
+        t = np.linspace(0, float(plan.duration) + 0.05, 300, dtype=np.float32)
+        sample = jax.device_get(lspb_jax.evaluate(plan, t))
+        for r, (values, unit) in enumerate(
+            zip(sample, ("q [rad]", "qd [rad/s]", "qdd [rad/s$^2$]"), strict=True)
+        ):
+            axes[r, c].plot(t, values, lw=1)
+            axes[r, c].set_ylabel(unit)
+        axes[0, c].set_title(label)
+        axes[-1, c].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

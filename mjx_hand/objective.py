@@ -1,0 +1,251 @@
+"""A grasp task as a batched, jittable function of timing and accelerations.
+
+An :class:`Objective` fixes everything but what is tuned or swept: the hand,
+the via points, the fingertip targets, the rollout (control period, lift and
+hold) and the cost weights. Called on ``(durations, accels[, points])`` with a
+batch ``B`` it plans, rolls out and scores every element in one jit, and
+returns the :class:`~mjx_hand.Cost` together with per-element flags.
+
+The rollout has a static length: plans may end at any time up to
+``max_duration``; the palm starts lifting ``settle`` after that and the
+rollout ends ``hold`` after the lift. A plan longer than ``max_duration`` is
+flagged (``feasible`` False), as is one with an infeasible joint; their cost
+is ``infeasible_penalty`` with zero gradient, and other elements are
+unaffected.
+
+Dimensions: ``B`` batch, ``n`` via points, ``J`` actuated joints, ``F``
+fingertips.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+import lspb_jax
+from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
+from mjx_hand.model import Hand, mjx
+from mjx_hand.rollout import rollout
+from mjx_hand.task import Task
+
+
+class Evaluation(NamedTuple):
+    """The cost of a batch of settings, with the flags that explain it."""
+
+    cost: Cost
+    """:class:`~mjx_hand.Cost`, each array (B,)."""
+    feasible: jax.Array
+    """(B,) the plan is feasible and ends within ``max_duration``."""
+    diverged: jax.Array
+    """(B,) the rollout diverged (see :func:`mjx_hand.rollout`)."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Objective:
+    """The grasp cost of a task as a function of timing and accelerations (see the module doc)."""
+
+    hand: Hand
+    points: np.ndarray
+    """(n, J) via points [rad] (the default when none are passed)."""
+    targets: np.ndarray
+    """(F, 3) fingertip targets, world frame [m]."""
+    max_duration: float
+    """Longest plan the rollout has room for [s]."""
+    weights: dict
+    """Cost weights, every name in :data:`mjx_hand.TERMS`."""
+    ctrl_dt: float = 0.01
+    stride: int = 5
+    settle: float = 0.1
+    lift_height: float = 0.0
+    lift_duration: float = 0.4
+    hold: float = 0.2
+    differentiable: bool = True
+    infeasible_penalty: float = 1e3
+    cost_options: tuple = ()
+    """Extra keyword arguments of :func:`mjx_hand.grasp_cost`, as ``(name, value)`` pairs."""
+
+    @classmethod
+    def create(
+        cls,
+        hand: Hand,
+        task: Task | None = None,
+        *,
+        points=None,
+        targets=None,
+        max_duration: float | None = None,
+        weights: dict | None = None,
+        **options,
+    ) -> Objective:
+        """An objective for ``task`` (default :func:`mjx_hand.default_task`).
+
+        Args:
+          hand: the hand.
+          task: gives the via points and targets (``points``/``targets``
+            override it).
+          max_duration: the longest plan [s]; default 1.5 times the task's.
+          weights: cost weights by term name (the rest default).
+          **options: the dataclass's other fields (``ctrl_dt``, ``stride``,
+            ``lift_height``, ...); unknown names of :func:`mjx_hand.grasp_cost`
+            options go to ``cost_options``.
+
+        Raises:
+          ValueError: on unknown cost-term names or shapes that do not fit the hand.
+        """
+        if task is None and (points is None or targets is None):
+            from mjx_hand.task import default_task
+
+            task = default_task(hand)
+        points = np.asarray(task.points if points is None else points, np.float32)
+        targets = np.asarray(task.targets if targets is None else targets, np.float32)
+        if points.ndim != 2 or points.shape[1] != hand.num_joints or points.shape[0] < 2:
+            raise ValueError(
+                f"points has shape {points.shape}; expected (n >= 2, {hand.num_joints}) for the hand's joints"
+            )
+        if targets.shape != (hand.num_fingertips, 3):
+            raise ValueError(
+                f"targets has shape {targets.shape}; expected ({hand.num_fingertips}, 3), one per fingertip"
+            )
+        weights = dict(weights or {})
+        unknown = sorted(set(weights) - set(TERMS))
+        if unknown:
+            raise ValueError(
+                f"unknown cost terms {unknown} in weights; the terms are {list(TERMS)}"
+            )
+        weights = {name: float(weights.get(name, DEFAULT_WEIGHTS[name])) for name in TERMS}
+        if max_duration is None:
+            if task is None:
+                raise ValueError("max_duration is needed without a task")
+            max_duration = 1.5 * float(np.sum(task.durations))
+        fields = {f.name for f in dataclasses.fields(cls)}
+        cost_options = tuple(sorted((k, v) for k, v in options.items() if k not in fields))
+        known = {k: v for k, v in options.items() if k in fields}
+        return cls(
+            hand=hand,
+            points=points,
+            targets=targets,
+            max_duration=float(max_duration),
+            weights=weights,
+            cost_options=cost_options + tuple(known.pop("cost_options", ())),
+            **known,
+        )
+
+    @property
+    def lift_start(self) -> float:
+        """When the palm starts lifting [s]."""
+        return self.max_duration + self.settle
+
+    @property
+    def horizon(self) -> float:
+        """Simulated time of every rollout [s]."""
+        lift = self.lift_duration + self.hold if self.lift_height else self.hold
+        return self.lift_start + lift
+
+    @property
+    def num_steps(self) -> int:
+        """Physics steps per rollout."""
+        ticks = int(np.ceil(self.horizon / self.ctrl_dt / self.stride)) * self.stride
+        return ticks * int(round(self.ctrl_dt / self.hand.timestep))
+
+    def __call__(self, durations, accels, points=None) -> Evaluation:
+        """Plan, roll out and score a batch: durations (B, n-1), accels (B, n, J), points (B, n, J)."""
+        durations = jnp.asarray(durations)
+        if points is None:
+            points = jnp.broadcast_to(
+                jnp.asarray(self.points), (*durations.shape[:-1], *self.points.shape)
+            )
+        return self._jitted(durations, jnp.asarray(accels), jnp.asarray(points))
+
+    @property
+    def _jitted(self):
+        # One jitted function per objective (the objective is static: hashed by identity).
+        if "_fn" not in self.__dict__:
+            object.__setattr__(self, "_fn", jax.jit(self.evaluate))
+        return self.__dict__["_fn"]
+
+    def evaluate(self, durations, accels, points) -> Evaluation:
+        """The unjitted batch evaluation (to compose under your own jit/grad/vmap)."""
+        planned = lspb_jax.plan(points, durations, accels)
+        feasible = jnp.all(planned.feasible, axis=-1) & (planned.duration <= self.max_duration)
+        out = rollout(
+            self.hand,
+            planned,
+            ctrl_dt=self.ctrl_dt,
+            stride=self.stride,
+            horizon=self.horizon,
+            lift_height=self.lift_height,
+            lift_start=self.lift_start,
+            lift_duration=self.lift_duration,
+            differentiable=self.differentiable,
+        )
+        targets = jnp.broadcast_to(
+            jnp.asarray(self.targets), (*durations.shape[:-1], *self.targets.shape)
+        )
+        cost = grasp_cost(planned, out, targets, weights=self.weights, **dict(self.cost_options))
+        total = jnp.where(
+            feasible,
+            cost.total,
+            jax.lax.stop_gradient(jnp.full_like(cost.total, self.infeasible_penalty)),
+        )
+        return Evaluation(Cost(total, cost.terms), feasible, out.diverged)
+
+    def bytes_per_element(self) -> int:
+        """Estimated device memory of one batch element's forward rollout [bytes].
+
+        The MJX state (``mjx.Data``) times 16, for the scan carries and the
+        solver's temporaries, plus the recorded frames. An estimate: it sizes
+        sweep chunks; compare ``jax.jit(...).lower(...).compile().memory_analysis()``.
+        """
+        with jax.numpy_rank_promotion("allow"):
+            data = jax.eval_shape(mjx.make_data, self.hand.model)
+        state = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(data))
+        frames = self.num_steps // int(round(self.ctrl_dt / self.hand.timestep)) // self.stride
+        J, F = self.hand.num_joints, self.hand.num_fingertips
+        record = frames * (3 * J + 3 * F + 3 + 4 + 3 + F + 2) * 4
+        return int(16 * state + record)
+
+    def fingerprint(self) -> dict:
+        """A JSON-able description of everything that determines the objective's values."""
+        m = self.hand.mj_model
+        buffer = np.zeros(mujoco.mj_sizeModel(m), np.uint8)
+        mujoco.mj_saveModel(m, None, buffer)
+        return {
+            "model_sha256": hashlib.sha256(buffer.tobytes()).hexdigest(),
+            "joints": list(self.hand.joint_names),
+            "points_sha256": _array_digest(self.points),
+            "targets_sha256": _array_digest(self.targets),
+            "max_duration": self.max_duration,
+            "weights": self.weights,
+            "ctrl_dt": self.ctrl_dt,
+            "stride": self.stride,
+            "settle": self.settle,
+            "lift_height": self.lift_height,
+            "lift_duration": self.lift_duration,
+            "hold": self.hold,
+            "differentiable": self.differentiable,
+            "infeasible_penalty": self.infeasible_penalty,
+            "cost_options": json.loads(json.dumps(dict(self.cost_options))),
+        }
+
+
+def _array_digest(x) -> str:
+    x = np.ascontiguousarray(x)
+    return hashlib.sha256(str(x.dtype).encode() + str(x.shape).encode() + x.tobytes()).hexdigest()
+
+
+def mismatch(expected: dict, found: dict, prefix: str = "") -> list[str]:
+    """The keys (dotted) where two fingerprints differ."""
+    keys = []
+    for key in sorted(set(expected) | set(found)):
+        a, b = expected.get(key), found.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            keys += mismatch(a, b, f"{prefix}{key}.")
+        elif a != b:
+            keys.append(f"{prefix}{key}")
+    return keys

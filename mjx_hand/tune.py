@@ -1,0 +1,421 @@
+"""Gradient tuning of blend accelerations, segment durations and via points.
+
+:func:`tune` minimizes an :class:`~mjx_hand.objective.Objective`'s total cost
+over a batch of ``B`` independent problems (tasks or starts) at once, with
+optax (Adam by default). The optimizer works on unconstrained parameters that
+map to valid plans for *any* value, so every iterate is feasible:
+
+- durations: ``lo + (hi - lo) sigmoid(phi)`` per segment, with ``lo, hi`` the
+  start durations times ``duration_range``;
+- accelerations: :func:`lspb_jax.accels_from_params` (above a sufficient
+  bound computed from the current points and durations);
+- via points (``tune_points``, interior points only, the start and the grasp
+  stay put): ``points + point_range tanh(psi)``.
+
+Each element's gradient is clipped to norm ``clip_norm`` on its own, so one
+element's large gradient does not shrink another's step. The cost of every
+term at every step is kept (``history``); the best iterate of each element is
+returned. Early stopping ends the run once no element has improved for
+``patience`` steps. With ``checkpoint=`` the parameters, optimizer state,
+best iterate and history are saved (npz, atomically) every
+``checkpoint_every`` steps, and a later call with the same configuration
+resumes from there and gives the same iterates as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import weakref
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import lspb_jax
+from lspb_jax.io import _atomic_write
+from mjx_hand import _sharding
+from mjx_hand.cost import TERMS
+from mjx_hand.objective import Objective, _array_digest, mismatch
+
+NAMES = ("accel", "duration", "points")
+
+
+class TuneResult(NamedTuple):
+    """The best iterate of each element and the run's history."""
+
+    durations: np.ndarray
+    """(B, n-1) best segment durations [s]."""
+    accels: np.ndarray
+    """(B, n, J) best blend accelerations [rad/s^2]."""
+    points: np.ndarray
+    """(B, n, J) best via points [rad]."""
+    total: np.ndarray
+    """(B,) best total cost."""
+    best_step: np.ndarray
+    """(B,) step at which each element's best was reached."""
+    history: dict
+    """name -> (steps, B): ``total``, every term of :data:`mjx_hand.TERMS`,
+    ``grad_norm`` (before clipping), ``feasible`` and ``diverged``, at each
+    step's iterate (before its update)."""
+    steps: int
+    """Steps run (including those before a resume)."""
+    stopped_early: bool
+    rollouts: int
+    """Rollouts run: ``steps * B`` (each a forward and a backward pass)."""
+    params: dict
+    """The final unconstrained parameters (name -> (B, ...)) ..."""
+    opt_state: object
+    """... and optimizer state (pass both back to continue by hand)."""
+
+
+def tune(
+    objective: Objective,
+    durations,
+    accels,
+    points=None,
+    *,
+    steps: int = 100,
+    optimizer: optax.GradientTransformation | None = None,
+    learning_rate: float = 0.05,
+    clip_norm: float | None = 1.0,
+    tune_accels: bool = True,
+    tune_durations: bool = True,
+    tune_points: bool = False,
+    duration_range: tuple[float, float] = (0.5, 1.5),
+    point_range: float = 0.05,
+    init_noise: float = 0.0,
+    seed: int = 0,
+    patience: int | None = None,
+    min_delta: float = 1e-3,
+    checkpoint: str | None = None,
+    checkpoint_every: int = 10,
+    resume: bool = True,
+    devices=None,
+    progress: bool = True,
+    callback=None,
+) -> TuneResult:
+    """Tune a batch of plans against ``objective`` (see the module doc).
+
+    Args:
+      objective: the :class:`~mjx_hand.objective.Objective`, or any object
+        with its ``points``, ``max_duration``, ``evaluate(durations, accels,
+        points) -> Evaluation`` and ``fingerprint()`` (a cost of your own).
+      durations: (B, n-1) start durations [s].
+      accels: (B, n, J) start accelerations [rad/s^2] (start values the
+        parametrization cannot reach are raised to its lowest).
+      points: (B, n, J) via points [rad]; default the objective's.
+      steps: total steps (a resumed run continues up to it).
+      optimizer: any ``optax.GradientTransformation``; default
+        ``optax.adam(learning_rate)``.
+      clip_norm: per-element gradient norm limit; None: no clipping.
+      tune_accels, tune_durations, tune_points: what is optimized.
+      duration_range: each duration stays within these factors of its start.
+      point_range: largest via-point offset [rad].
+      init_noise: standard deviation of Gaussian noise on the start
+        parameters (random restarts; reproducible through ``seed``).
+      patience: stop once no element improved by ``min_delta`` (relative)
+        for this many steps; None: run all steps.
+      checkpoint: npz path to save to and resume from.
+      checkpoint_every: steps between checkpoints.
+      resume: continue from ``checkpoint`` if it exists; False refuses to
+        overwrite it.
+      devices: devices to shard the batch over (default all visible; ``B``
+        must be a multiple of their number).
+      progress: a progress bar (tqdm).
+      callback: called as ``callback(step, row)`` after every step, ``row``
+        a dict name -> (B,) NumPy array as in ``history``.
+
+    Raises:
+      ValueError: shapes that do not fit, nothing to tune, ranges that let a
+        plan outrun the objective's ``max_duration``, or a checkpoint written
+        by a different configuration.
+      FileExistsError: ``checkpoint`` exists and ``resume`` is False.
+    """
+    durations = np.asarray(durations, np.float32)
+    accels = np.asarray(accels, np.float32)
+    if durations.ndim != 2:
+        raise ValueError(f"durations has shape {durations.shape}; expected (B, n-1)")
+    B, n = durations.shape[0], durations.shape[1] + 1
+    J = objective.points.shape[1]
+    if points is None:
+        points = np.broadcast_to(objective.points, (B, n, J))
+    points = np.asarray(points, np.float32)
+    if accels.shape != (B, n, J) or points.shape != (B, n, J):
+        raise ValueError(
+            f"accels {accels.shape} and points {points.shape} must be (B, n, J) = ({B}, {n}, {J})"
+        )
+    if not (tune_accels or tune_durations or tune_points):
+        raise ValueError(
+            "nothing to tune: tune_accels, tune_durations and tune_points are all False"
+        )
+    if tune_points and n < 3:
+        raise ValueError("tune_points moves interior via points; the plan has none (n = 2)")
+    low, high = duration_range
+    if not 0 < low <= 1 <= high:
+        raise ValueError(f"duration_range = {duration_range} must satisfy 0 < low <= 1 <= high")
+    longest = float(np.max(np.sum(durations * high, axis=-1)))
+    if longest > objective.max_duration * (1 + 1e-6):
+        element = int(np.argmax(np.sum(durations * high, axis=-1)))
+        raise ValueError(
+            f"duration_range lets element {element} run {longest:.4g} s, beyond the objective's "
+            f"max_duration {objective.max_duration:.4g} s; raise max_duration or narrow the range"
+        )
+    lspb_jax.plan(points, durations, accels)  # eager: raises, naming the index, if infeasible
+    mesh = _sharding.batch_mesh(devices)
+    _sharding.check_divisible(B, mesh, "the batch B")
+    optimizer_key = ("adam", float(learning_rate)) if optimizer is None else optimizer
+    optimizer = optax.adam(learning_rate) if optimizer is None else optimizer
+
+    fixed = {
+        "low": durations * low,
+        "high": durations * high,
+        "points": points,
+    }
+    params = _initial_params(
+        fixed, durations, accels, low, high, init_noise, seed, tune_points, point_range
+    )
+    flags = (tune_accels, tune_durations, tune_points)
+    active = [name for name, on in zip(NAMES, flags, strict=True) if on]
+
+    step, decode = _functions(objective, flags, clip_norm, point_range, optimizer_key, optimizer)
+    params = _sharding.shard_batch(params, mesh)
+    fixed = _sharding.shard_batch(fixed, mesh)
+    opt_state = optimizer.init({k: params[k] for k in active})
+    config = json.loads(
+        json.dumps(
+            {
+                "objective": objective.fingerprint(),
+                "durations_sha256": _array_digest(durations),
+                "accels_sha256": _array_digest(accels),
+                "points_sha256": _array_digest(points),
+                "tuned": active,
+                "duration_range": [float(low), float(high)],
+                "point_range": float(point_range),
+                "init_noise": float(init_noise),
+                "seed": int(seed),
+                "clip_norm": clip_norm,
+                "learning_rate": float(learning_rate),
+                "optimizer_state": str(jax.tree.structure(opt_state)),
+            }
+        )
+    )
+    columns = ("total", *TERMS, "grad_norm", "feasible", "diverged")
+    history = {name: [] for name in columns}
+    best = {k: np.asarray(v) for k, v in params.items()}
+    best_total = np.full(B, np.inf)
+    best_step = np.zeros(B, int)
+    improved_step = np.zeros(B, int)
+    start = 0
+    if checkpoint is not None and os.path.exists(checkpoint):
+        if not resume:
+            raise FileExistsError(f"{checkpoint} exists; pass resume=True to continue from it")
+        start, params, opt_state, best, best_total, best_step, improved_step, history = _load(
+            checkpoint, config, params, opt_state, columns
+        )
+        params = _sharding.shard_batch(params, mesh)
+        opt_state = jax.tree.map(
+            lambda saved, like: jax.device_put(saved, like.sharding),
+            opt_state,
+            optimizer.init({k: params[k] for k in active}),
+        )
+    stopped_early = _stalled(improved_step, start, patience) if start else False
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=steps, initial=start, disable=not progress, unit="step", leave=False)
+    k = start
+    try:
+        while k < steps and not stopped_early:
+            before = params
+            params, opt_state, evaluation, norm = step(params, opt_state, fixed)
+            row = {"total": np.asarray(evaluation.cost.total)}
+            row.update({name: np.asarray(evaluation.cost.terms[name]) for name in TERMS})
+            row["grad_norm"] = np.asarray(norm)
+            row["feasible"] = np.asarray(evaluation.feasible)
+            row["diverged"] = np.asarray(evaluation.diverged)
+            for name in columns:
+                history[name].append(row[name])
+            lower = row["total"] < best_total
+            for name, value in before.items():
+                best[name] = np.where(
+                    lower.reshape((-1,) + (1,) * (value.ndim - 1)), np.asarray(value), best[name]
+                )
+            # Patience counts from the last improvement by more than min_delta (relative).
+            finite = np.isfinite(best_total)
+            margin = np.where(finite, min_delta * np.abs(np.where(finite, best_total, 0.0)), 0.0)
+            significant = ~finite | (row["total"] < best_total - margin)
+            best_total = np.where(lower, row["total"], best_total)
+            best_step = np.where(lower, k, best_step)
+            improved_step = np.where(significant, k, improved_step)
+            k += 1
+            stopped_early = _stalled(improved_step, k, patience)
+            bar.update(1)
+            bar.set_postfix(best=f"{np.min(best_total):.4g}")
+            if callback is not None:
+                callback(k - 1, row)
+            if checkpoint is not None and (
+                k % checkpoint_every == 0 or k == steps or stopped_early
+            ):
+                _save(
+                    checkpoint,
+                    config,
+                    k,
+                    params,
+                    opt_state,
+                    best,
+                    best_total,
+                    best_step,
+                    improved_step,
+                    history,
+                )
+    finally:
+        bar.close()
+    best_durations, best_accels, best_points = jax.device_get(
+        decode(jax.tree.map(jnp.asarray, best), jax.device_get(fixed))
+    )
+    stacked = {
+        name: np.stack(values) if values else np.zeros((0, B)) for name, values in history.items()
+    }
+    return TuneResult(
+        durations=np.asarray(best_durations),
+        accels=np.asarray(best_accels),
+        points=np.asarray(best_points),
+        total=best_total,
+        best_step=best_step,
+        history=stacked,
+        steps=k,
+        stopped_early=bool(stopped_early),
+        rollouts=k * B,
+        params=jax.device_get(params),
+        opt_state=jax.device_get(opt_state),
+    )
+
+
+_FUNCTIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimizer):
+    """The jitted step and decoder, built once per objective and tuning options."""
+    cache = _FUNCTIONS.setdefault(objective, {})
+    key = (flags, clip_norm, point_range, optimizer_key)
+    if key in cache:
+        return cache[key]
+    active = [name for name, on in zip(NAMES, flags, strict=True) if on]
+
+    def decode(params, fixed):
+        return _decode(params, fixed, flags, point_range)
+
+    def loss(params, fixed):
+        evaluation = objective.evaluate(*decode(params, fixed))
+        return jnp.sum(evaluation.cost.total), evaluation
+
+    @jax.jit
+    def step(params, opt_state, fixed):
+        grads, evaluation = jax.grad(loss, has_aux=True)(params, fixed)
+        grads = {k: v for k, v in grads.items() if k in active}
+        norm = jnp.sqrt(
+            sum(jnp.sum(jnp.square(g), axis=tuple(range(1, g.ndim))) for g in grads.values())
+        )
+        if clip_norm is not None:
+            scale = jnp.minimum(1.0, clip_norm / jnp.maximum(norm, 1e-30))
+            grads = {k: g * scale.reshape((-1,) + (1,) * (g.ndim - 1)) for k, g in grads.items()}
+        trainable = {k: params[k] for k in active}
+        updates, opt_state = optimizer.update(grads, opt_state, trainable)
+        trainable = optax.apply_updates(trainable, updates)
+        return {**params, **trainable}, opt_state, evaluation, norm
+
+    cache[key] = (step, jax.jit(decode))
+    return cache[key]
+
+
+def _initial_params(fixed, durations, accels, low, high, noise, seed, tune_points, point_range):
+    span = np.maximum(fixed["high"] - fixed["low"], 1e-12)
+    fraction = np.clip((durations - fixed["low"]) / span, 1e-6, 1 - 1e-6)
+    phi = np.log(fraction) - np.log1p(-fraction)
+    theta = np.asarray(lspb_jax.accels_to_params(fixed["points"], durations, accels))
+    params = {
+        "accel": theta.astype(np.float32),
+        "duration": phi.astype(np.float32),
+        "points": np.zeros_like(fixed["points"]),
+    }
+    if noise:
+        keys = jax.random.split(jax.random.key(seed), 3)
+        for key, name in zip(keys, NAMES, strict=True):
+            if name == "points" and not tune_points:
+                continue
+            params[name] = params[name] + noise * np.asarray(
+                jax.random.normal(key, params[name].shape, jnp.float32)
+            )
+    return params
+
+
+def _decode(params, fixed, flags, point_range):
+    tune_accels, tune_durations, tune_points = flags
+    phi = params["duration"] if tune_durations else jax.lax.stop_gradient(params["duration"])
+    durations = fixed["low"] + (fixed["high"] - fixed["low"]) * jax.nn.sigmoid(phi)
+    points = fixed["points"]
+    if tune_points:
+        offset = point_range * jnp.tanh(params["points"])
+        interior = jnp.zeros(points.shape[-2], bool).at[1:-1].set(True)[:, None]
+        points = points + jnp.where(interior, offset, 0.0)
+    theta = params["accel"] if tune_accels else jax.lax.stop_gradient(params["accel"])
+    accels = lspb_jax.accels_from_params(points, durations, theta)
+    return durations, accels, points
+
+
+def _stalled(best_step, k, patience) -> bool:
+    return patience is not None and bool(np.all(k - 1 - best_step >= patience))
+
+
+def _save(
+    path, config, k, params, opt_state, best, best_total, best_step, improved_step, history
+) -> None:
+    arrays = {"config": np.array(json.dumps(config)), "step": np.array(k)}
+    for name, value in params.items():
+        arrays[f"params/{name}"] = np.asarray(value)
+        arrays[f"best/{name}"] = np.asarray(best[name])
+    for i, leaf in enumerate(jax.tree.leaves(opt_state)):
+        arrays[f"opt_state/{i:04d}"] = np.asarray(leaf)
+    arrays["best_total"] = best_total
+    arrays["best_step"] = best_step
+    arrays["improved_step"] = improved_step
+    for name, values in history.items():
+        arrays[f"history/{name}"] = np.stack(values)
+    _atomic_write(path, lambda f: np.savez(f, **arrays), binary=True)
+
+
+def _load(path, config, params, opt_state, columns):
+    with np.load(path, allow_pickle=False) as f:
+        saved = {key: f[key] for key in f.files}
+    found = json.loads(str(saved["config"]))
+    differ = mismatch(config, found)
+    if differ:
+        raise ValueError(
+            f"{path} was written by a different tuning configuration (differs in: "
+            f"{', '.join(differ)}); nothing was overwritten"
+        )
+    leaves, treedef = jax.tree.flatten(opt_state)
+    stored = [saved[f"opt_state/{i:04d}"] for i in range(len(leaves))]
+    for i, (a, b) in enumerate(zip(stored, leaves, strict=True)):
+        if a.shape != b.shape:
+            raise ValueError(
+                f"{path}: optimizer state leaf {i} has shape {a.shape}, expected {b.shape}"
+            )
+    opt_state = jax.tree.unflatten(
+        treedef, [jnp.asarray(a, b.dtype) for a, b in zip(stored, leaves, strict=True)]
+    )
+    params = {name: saved[f"params/{name}"] for name in params}
+    best = {name: saved[f"best/{name}"] for name in params}
+    history = {name: list(saved[f"history/{name}"]) for name in columns}
+    return (
+        int(saved["step"]),
+        params,
+        opt_state,
+        best,
+        saved["best_total"],
+        saved["best_step"],
+        saved["improved_step"],
+        history,
+    )
