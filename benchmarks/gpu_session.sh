@@ -35,5 +35,10 @@ case "${1:-1}" in
       --no-remat 200
     part rollout 170 python3 -u benchmarks/bench_rollout.py --batches 256,16384 --steps 200
     ;;
+  4)  # the least: evaluate variants, the 1000-step gradient at B=4096
+    part variants 60 python3 -u benchmarks/gpu_evaluate_variants.py --sizes 16384,65536
+    part gradient 240 python3 -u benchmarks/bench_gradient.py --batch 4096 --horizons 1000 \
+      --no-remat none
+    ;;
 esac
 ls -la "$OUT" >> "$OUT/parts.txt"

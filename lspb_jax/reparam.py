@@ -77,6 +77,10 @@ def accel_bounds(
     if end_accels is None:
         end_accels = ends
     end_accels = jnp.broadcast_to(end_accels, ends.shape)
+    # A zero end acceleration (its own bound, for a joint at rest over the end segment)
+    # would make 0/0 in the blend; with any positive stand-in the rest gives velocity 0,
+    # and the gradient stays finite (no 0 * inf in reverse mode).
+    end_accels = jnp.where(end_accels > 0, end_accels, 1.0)
     tolerance = 0.0
     (_, first_velocity), _ = _end_blend(
         displacement[..., :1, :], td[..., :1, :], end_accels[..., :1, :], tolerance

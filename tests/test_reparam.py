@@ -87,3 +87,21 @@ def test_round_trip_with_joints_at_rest():
         lspb_jax.evaluate(lspb_jax.plan(points, durations, accels), t).q,
         atol=1e-6,
     )
+
+
+def test_gradients_finite_with_joints_at_rest():
+    # A zero bound used to give 0/0 inside accel_bounds: a NaN in reverse mode (0 * inf)
+    # even for outputs that do not depend on it.
+    points = np.array([[0.0, 0.0, 0.1], [1e-9, -0.4, 0.3], [0.0, -0.4, 0.5]], np.float32)
+    durations = np.array([0.4, 0.3], np.float32)
+    theta = np.zeros((3, 3), np.float32)
+
+    def total(durations, theta):
+        accels = lspb_jax.accels_from_params(points, durations, theta)
+        plan = lspb_jax.plan(points, durations, accels)
+        return jnp.sum(lspb_jax.evaluate(plan, jnp.linspace(0.0, 0.8, 41)).q) + jnp.sum(accels)
+
+    for g in jax.grad(total, argnums=(0, 1))(durations, theta):
+        assert np.all(np.isfinite(np.asarray(g)))
+    jacobian = jax.jacrev(lambda d: lspb_jax.accel_bounds(points, d))(durations)
+    assert np.all(np.isfinite(np.asarray(jacobian)))
