@@ -41,3 +41,30 @@ def x64():
     """Run the test with float64 enabled, restoring the setting afterwards."""
     with x64_enabled(True):
         yield
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Free each module's compiled programs when it ends.
+
+    MJX programs are large; a full run that kept every module's executables
+    alive aborted inside XLA's CPU compiler late in the suite (twice, in the
+    tuning test's compile), while each module alone passes.
+    """
+    yield
+    import gc
+    import sys
+
+    # The modules (mjx_hand.rollout and mjx_hand.tune are also the functions' names).
+    rollout = sys.modules.get("mjx_hand.rollout")
+    if rollout is not None:
+        rollout._compiled.cache_clear()
+    ik = sys.modules.get("mjx_hand.ik")
+    for cached in (getattr(ik, name) for name in dir(ik)) if ik is not None else ():
+        if hasattr(cached, "cache_clear"):
+            cached.cache_clear()
+    tune = sys.modules.get("mjx_hand.tune")
+    if tune is not None:
+        tune._FUNCTIONS.clear()
+    jax.clear_caches()
+    gc.collect()
