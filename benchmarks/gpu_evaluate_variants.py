@@ -39,10 +39,10 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 import bench_evaluate  # noqa: E402
+from gpu_evaluate import timed  # noqa: E402
 
 import lspb_jax  # noqa: E402
 from lspb_jax.sample import Sample  # noqa: E402
@@ -186,16 +186,6 @@ def kernels(compiled, out_shape):
         launched += 1
         writers += f"[{dims}]" in match.group(2) or f"[3,{dims}]" in match.group(2)
     return launched, writers
-
-
-def timed(fn, *args, repeats=10):
-    jax.block_until_ready(fn(*args))
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def main(argv=None):
