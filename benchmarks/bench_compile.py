@@ -33,7 +33,7 @@ import bench_evaluate  # noqa: E402
 
 import lspb_jax  # noqa: E402
 import mjx_hand  # noqa: E402
-from lspb_jax.realtime import _step  # noqa: E402
+from lspb_jax.realtime import advance  # noqa: E402
 
 
 def compile_times(fn, *args):
@@ -92,7 +92,7 @@ def main(argv=None):
         (f"lspb_jax.evaluate (B={B}, T={T})", compile_times(lspb_jax.evaluate, planned, t)),
         (
             "lspb_jax.realtime_step core (one hand)",
-            compile_times(_step, one, state, jnp.float32(0.1)),
+            compile_times(advance, one, state, jnp.float32(0.1)),
         ),
         (
             f"lspb_jax.time_optimal (B={B}, n={n})",

@@ -22,10 +22,11 @@ import numpy as np
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 sys.path.insert(0, ROOT)
-# The test suite's persistent compilation cache: repeated runs skip MJX compiles.
-JAX_CACHE = os.path.join(ROOT, ".jax_cache")
+# A persistent compilation cache: repeated runs skip MJX compiles. JAX's own
+# JAX_COMPILATION_CACHE_DIR wins where it is set (the test session sets one).
+JAX_CACHE = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(ROOT, ".jax_cache")
 
-from lspb_jax.io import _atomic_write  # noqa: E402
+from lspb_jax.io import atomic_write  # noqa: E402
 
 
 def parser(doc: str, experiment: str) -> argparse.ArgumentParser:
@@ -87,13 +88,11 @@ def environment() -> dict:
 
 
 def write_json(path: str, data) -> None:
-    _atomic_write(path, lambda f: json.dump(_plain(data), f, indent=2), binary=False)
+    atomic_write(path, lambda f: json.dump(_plain(data), f, indent=2), binary=False)
 
 
 def save_arrays(path: str, **arrays) -> None:
-    _atomic_write(
-        path, lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}), True
-    )
+    atomic_write(path, lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}), True)
 
 
 def _plain(x):

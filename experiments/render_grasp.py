@@ -33,7 +33,9 @@ import warnings
 
 BACKENDS = ("egl", "osmesa")
 # The test suite's compilation cache (tests/conftest.py), shared with it.
-JAX_CACHE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".jax_cache")
+JAX_CACHE = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(
+    os.path.dirname(os.path.abspath(__file__)), "..", ".jax_cache"
+)
 GL_PACKAGES = (
     "EGL: Debian/Ubuntu packages libegl1 libgl1 libgl1-mesa-dri (Mesa llvmpipe on a CPU; "
     "the NVIDIA driver's libEGL on a GPU); OSMesa: libosmesa6"

@@ -156,7 +156,7 @@ def write_history(path, history):
     for k in range(steps):
         for b in range(batch):
             writer.writerow([k, b, *(repr(float(history[n][k, b])) for n in names)])
-    _common._atomic_write(path, lambda f: f.write(text.getvalue()), binary=False)
+    _common.atomic_write(path, lambda f: f.write(text.getvalue()), binary=False)
 
 
 def plot(folder, history, objective, task, start, result, lspb_jax):

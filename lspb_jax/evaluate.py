@@ -20,7 +20,7 @@ from jax.typing import ArrayLike
 
 from lspb_jax import _validate
 from lspb_jax.sample import Sample
-from lspb_jax.via import Plan
+from lspb_jax.types import Plan
 
 
 def evaluate(plan: Plan, t: ArrayLike) -> Sample:

@@ -32,26 +32,12 @@ import tempfile
 import jax.numpy as jnp
 import numpy as np
 
-from lspb_jax.via import Plan
-
-FORMAT = "lspb-plan"
-VERSION = 1
-UNITS = {"time": "s", "position": "rad", "velocity": "rad/s", "acceleration": "rad/s^2"}
+from lspb_jax.types import FORMAT, UNITS, VERSION, Plan  # noqa: F401  (UNITS: re-exported)
 
 
 def to_numpy(plan: Plan) -> dict:
     """The plan's fields as NumPy arrays, plus the schema's metadata."""
-    arrays = {name: np.asarray(value) for name, value in plan._asdict().items()}
-    return {
-        "format": FORMAT,
-        "version": VERSION,
-        "units": dict(UNITS),
-        "batch_shape": list(plan.batch_shape),
-        "num_points": plan.num_points,
-        "num_joints": plan.num_joints,
-        "num_segments": plan.num_segments,
-        **arrays,
-    }
+    return plan.to_numpy()
 
 
 def save_plan(plan: Plan, path: str) -> None:
@@ -59,10 +45,10 @@ def save_plan(plan: Plan, path: str) -> None:
     table = to_numpy(plan)
     if path.endswith(".npz"):
         payload = {k: (json.dumps(v) if k == "units" else np.asarray(v)) for k, v in table.items()}
-        _atomic_write(path, lambda f: np.savez(f, **payload), binary=True)
+        atomic_write(path, lambda f: np.savez(f, **payload), binary=True)
     elif path.endswith(".json"):
         payload = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in table.items()}
-        _atomic_write(path, lambda f: json.dump(payload, f), binary=False)
+        atomic_write(path, lambda f: json.dump(payload, f), binary=False)
     else:
         raise ValueError(f"path {path!r} must end in .npz or .json")
 
@@ -93,7 +79,8 @@ def load_plan(path: str) -> Plan:
     )
 
 
-def _atomic_write(path: str, write, binary: bool) -> None:
+def atomic_write(path: str, write, binary: bool) -> None:
+    """Call ``write(f)`` on a temporary file beside ``path``, then rename it to ``path``."""
     directory = os.path.dirname(os.path.abspath(path))
     fd, temporary = tempfile.mkstemp(
         dir=directory, prefix=".tmp-", suffix=os.path.splitext(path)[1]

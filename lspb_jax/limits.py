@@ -37,7 +37,8 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from lspb_jax import _numerics, _validate
-from lspb_jax.via import Plan, _plan
+from lspb_jax.types import Plan
+from lspb_jax.via import plan_arrays
 
 
 class Timing(NamedTuple):
@@ -112,7 +113,7 @@ def _time_optimal_impl(points, vmax, amax, min_duration, newton_steps, repair_st
     lower = jnp.maximum(jnp.max(lower, axis=-1), min_duration)  # (..., n-1)
 
     def linear_times(durations):
-        return _plan(points, durations, accels, None).linear_times  # (..., n-1, J)
+        return plan_arrays(points, durations, accels, None).linear_times  # (..., n-1, J)
 
     def newton(durations, _):
         times = linear_times(durations)
@@ -139,7 +140,7 @@ def _time_optimal_impl(points, vmax, amax, min_duration, newton_steps, repair_st
     durations, _ = jax.lax.scan(newton, lower, None, length=newton_steps)
     durations, _ = jax.lax.scan(repair, durations, None, length=repair_steps)
     durations = _velocity_repair(points, durations, accels, vmax)
-    final = _plan(points, durations, accels, None)
+    final = plan_arrays(points, durations, accels, None)
     return Timing(durations, accels, ok & final.feasible)
 
 
@@ -157,7 +158,7 @@ def _velocity_repair(points, durations, accels, vmax, steps: int = 4):
     slack = 1.0 + 4 * _numerics.eps(durations.dtype)
 
     def step(durations, _):
-        velocities = _plan(points, durations, accels, None).linear_velocities  # (..., n-1, J)
+        velocities = plan_arrays(points, durations, accels, None).linear_velocities  # (..., n-1, J)
         ratio = jnp.max(jnp.abs(velocities) / vmax[..., None, :], axis=-1)
         return jnp.where(ratio > 1.0, durations * ratio * slack, durations), None
 

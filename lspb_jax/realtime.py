@@ -24,7 +24,7 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from lspb_jax.sample import Sample
-from lspb_jax.via import Plan
+from lspb_jax.types import Plan
 
 
 class RealtimeState(NamedTuple):
@@ -49,7 +49,8 @@ def step(plan: Plan, state: RealtimeState, time: ArrayLike) -> tuple[Sample, Rea
       plan: a :class:`~lspb_jax.Plan` with batch shape ``(...)``.
       state: the previous :class:`RealtimeState` (from :func:`init` or ``step``).
       time: scalar or ``(...)`` time since the start of the motion [s],
-        non-decreasing from call to call.
+        normally non-decreasing from call to call (a backward step is
+        answered for its own time).
 
     Returns:
       ``(Sample of (..., J) arrays, new state)``.
@@ -60,11 +61,11 @@ def step(plan: Plan, state: RealtimeState, time: ArrayLike) -> tuple[Sample, Rea
         time = time.astype(plan.points.dtype)
     else:
         time = np.asarray(time, plan.points.dtype)
-    return _step(plan, state, time)
+    return advance(plan, state, time)
 
 
 @jax.jit
-def _step(plan: Plan, state: RealtimeState, time: jax.Array) -> tuple[Sample, RealtimeState]:
+def advance(plan: Plan, state: RealtimeState, time: jax.Array) -> tuple[Sample, RealtimeState]:
     num_segments = plan.num_segments
     time = jnp.broadcast_to(time[..., None], state.segment_start.shape)  # (..., J)
     ends = plan.segment_end_times
@@ -73,11 +74,10 @@ def _step(plan: Plan, state: RealtimeState, time: jax.Array) -> tuple[Sample, Re
         index = jnp.minimum(index, num_segments - 1)[..., None, :]
         return jnp.take_along_axis(table, index, axis=-2)[..., 0, :]
 
-    # Advance across every segment that has ended by `time` (one period may skip
-    # several). Ends are non-decreasing, so that is the count of ends <= time; the
-    # max keeps the index from moving back if time jitters backwards.
-    passed = jnp.sum(time[..., None, :] >= ends, axis=-2, dtype=state.segment.dtype)
-    segment = jnp.maximum(state.segment, passed)
+    # The segment holding `time` is the count of segment ends <= time (ends are
+    # non-decreasing; one period may skip several). It is found afresh each tick,
+    # so a time that steps backwards gets its own segment, exactly as evaluate().
+    segment = jnp.sum(time[..., None, :] >= ends, axis=-2, dtype=state.segment.dtype)
     u = time - pick(plan.anchor_times, segment)
     velocity = pick(plan.anchor_velocities, segment)
     accel = pick(plan.segment_accels, segment)
@@ -121,7 +121,7 @@ def _stream(plan: Plan, control_dt, start_time, num_ticks: int) -> Sample:
     )
 
     def tick(state, time):
-        sample, state = _step(plan, state, time)
+        sample, state = advance(plan, state, time)
         return state, sample
 
     _, samples = jax.lax.scan(tick, init(plan), times)

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from lspb_jax.via import _end_blend
+from lspb_jax.via import end_blend
 
 
 def durations_from_params(params: ArrayLike, *, min_duration: float = 1e-3) -> jax.Array:
@@ -82,10 +82,10 @@ def accel_bounds(
     # and the gradient stays finite (no 0 * inf in reverse mode).
     end_accels = jnp.where(end_accels > 0, end_accels, 1.0)
     tolerance = 0.0
-    (_, first_velocity), _ = _end_blend(
+    (_, first_velocity), _ = end_blend(
         displacement[..., :1, :], td[..., :1, :], end_accels[..., :1, :], tolerance
     )
-    (_, last_velocity), _ = _end_blend(
+    (_, last_velocity), _ = end_blend(
         displacement[..., -1:, :], td[..., -1:, :], end_accels[..., 1:, :], tolerance
     )
     velocities = jnp.concatenate(

@@ -92,7 +92,11 @@ class Generator:
         self.segments = [0] * self.num_joints
 
     def step(self, time: float) -> tuple[list[float], list[float], list[float]]:
-        """Reference ``(q, qd, qdd)`` at ``time`` since the start [s] (non-decreasing)."""
+        """Reference ``(q, qd, qdd)`` at ``time`` since the start [s].
+
+        Times normally increase from tick to tick (each step then costs O(1)
+        amortized); a time that steps backwards rewinds to its own segment.
+        """
         q, qd, qdd = [0.0] * self.num_joints, [0.0] * self.num_joints, [0.0] * self.num_joints
         last_segment = self.num_segments
         segments = self.segments
@@ -101,6 +105,8 @@ class Generator:
             ends = self._ends[j]
             while s < last_segment and time >= ends[s]:
                 s += 1
+            while s > 0 and time < ends[s - 1]:  # time stepped backwards: rewind
+                s -= 1
             segments[j] = s
             if s >= last_segment:
                 q[j] = self.last[j]

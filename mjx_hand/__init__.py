@@ -6,6 +6,9 @@ sweeps (:func:`sweep`) and gradient tuning (:func:`tune`) of an
 :class:`Objective`.
 """
 
+# First, before anything can start a JAX backend: the CPU XLA setting MJX needs
+# (importing it applies it; see mjx_hand/_xla.py).
+from mjx_hand import _xla  # noqa: F401
 from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
 from mjx_hand.ik import IKResult, fingertip_positions, solve_ik
 from mjx_hand.model import DEFAULT_MODEL, Hand

@@ -33,3 +33,21 @@ def shard_batch(tree, mesh: Mesh):
     """Put every leaf's leading (batch) axis across the mesh."""
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
     return jax.tree.map(lambda x: jax.device_put(x, sharding), tree)
+
+
+def _batch_or_replicated(mesh: Mesh, batch: int):
+    split = NamedSharding(mesh, PartitionSpec("batch"))
+    whole = NamedSharding(mesh, PartitionSpec())
+    return lambda x: split if np.ndim(x) and np.shape(x)[0] == batch else whole
+
+
+def place_like_batch(tree, mesh: Mesh, batch: int):
+    """Leaves with a leading axis of ``batch`` split over the mesh, the rest replicated."""
+    choose = _batch_or_replicated(mesh, batch)
+    return jax.tree.map(lambda x: jax.device_put(x, choose(x)), tree)
+
+
+def constrain_like_batch(tree, mesh: Mesh, batch: int):
+    """:func:`place_like_batch` inside jit: outputs placed exactly as such inputs are."""
+    choose = _batch_or_replicated(mesh, batch)
+    return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, choose(x)), tree)

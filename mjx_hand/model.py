@@ -9,14 +9,18 @@ each), ``F`` fingertips.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import os
 import warnings
 
 import mujoco
 import numpy as np
 
-with warnings.catch_warnings():
+# MJX 4.1 prints "Failed to import warp" on import where the optional MuJoCo Warp
+# backend is not installed; this package runs MJX's JAX implementation only.
+with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
     warnings.simplefilter("ignore")
     from mujoco import mjx
 

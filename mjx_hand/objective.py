@@ -218,8 +218,8 @@ class Objective:
         return {
             "model_sha256": hashlib.sha256(buffer.tobytes()).hexdigest(),
             "joints": list(self.hand.joint_names),
-            "points_sha256": _array_digest(self.points),
-            "targets_sha256": _array_digest(self.targets),
+            "points_sha256": array_digest(self.points),
+            "targets_sha256": array_digest(self.targets),
             "max_duration": self.max_duration,
             "weights": self.weights,
             "ctrl_dt": self.ctrl_dt,
@@ -234,7 +234,7 @@ class Objective:
         }
 
 
-def _array_digest(x) -> str:
+def array_digest(x) -> str:
     x = np.ascontiguousarray(x)
     return hashlib.sha256(str(x.dtype).encode() + str(x.shape).encode() + x.tobytes()).hexdigest()
 

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import lspb_jax
-from lspb_jax.realtime import _step
+from lspb_jax.realtime import advance
 from mjx_hand import differentiable as _differentiable
 from mjx_hand.model import Hand, mjx
 
@@ -191,7 +191,7 @@ def _compiled(hand: Hand, config: Config):
         def tick(carry, index):
             data, state, diverged = carry
             time = index * config.ctrl_dt
-            sample, state = _step(plan, state, time)
+            sample, state = advance(plan, state, time)
             target = sample.q
             if config.velocity_feedforward:
                 target = target + gains[1] / gains[0] * sample.qd

@@ -28,10 +28,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from lspb_jax.io import _atomic_write
+from lspb_jax.io import atomic_write
 from mjx_hand import _sharding
 from mjx_hand.cost import TERMS
-from mjx_hand.objective import Objective, _array_digest, mismatch
+from mjx_hand.objective import Objective, array_digest, mismatch
 
 METHODS = ("grid", "random", "sobol")
 FLAGS = ("feasible", "diverged")
@@ -191,6 +191,26 @@ def settings(
     return values, durations.astype(np.float32), accels.astype(np.float32)
 
 
+def chunk_size_for(objective: Objective, num: int, memory_budget: float, mesh=None) -> int:
+    """Settings per chunk: as many rollouts as ``memory_budget`` [bytes] holds, a multiple
+    of the mesh's devices, at most ``num`` (rounded up to the devices).
+
+    Raises:
+      ValueError: the budget cannot hold one rollout per device.
+    """
+    mesh = _sharding.batch_mesh() if mesh is None else mesh
+    per_element = objective.bytes_per_element()
+    fits = int(memory_budget // per_element)
+    fits -= fits % mesh.size
+    if fits < mesh.size:
+        raise ValueError(
+            f"memory_budget = {memory_budget:.3g} bytes is too small to hold one chunk: "
+            f"one rollout needs about {per_element:.3g} bytes, and a chunk spans the "
+            f"{mesh.size} device(s), so at least {per_element * mesh.size:.3g} bytes"
+        )
+    return min(fits, -(-num // mesh.size) * mesh.size)
+
+
 def sweep(
     objective: Objective,
     axes,
@@ -258,17 +278,8 @@ def sweep(
         axis.check(n, J)
 
     mesh = _sharding.batch_mesh(devices)
-    per_element = objective.bytes_per_element()
     if chunk_size is None:
-        fits = int(memory_budget // per_element)
-        fits -= fits % mesh.size
-        if fits < mesh.size:
-            raise ValueError(
-                f"memory_budget = {memory_budget:.3g} bytes is too small to hold one chunk: "
-                f"one rollout needs about {per_element:.3g} bytes, and a chunk spans the "
-                f"{mesh.size} device(s), so at least {per_element * mesh.size:.3g} bytes"
-            )
-        chunk_size = min(fits, -(-num // mesh.size) * mesh.size)
+        chunk_size = chunk_size_for(objective, num, memory_budget, mesh)
     _sharding.check_divisible(chunk_size, mesh, "chunk_size")
 
     unit = sample_unit(method, num, len(axes), seed)
@@ -279,8 +290,8 @@ def sweep(
         "num": int(num),
         "method": method,
         "seed": int(seed),
-        "durations_sha256": _array_digest(base_durations),
-        "accels_sha256": _array_digest(base_accels),
+        "durations_sha256": array_digest(base_durations),
+        "accels_sha256": array_digest(base_accels),
     }
     config = json.loads(json.dumps(config))  # tuples -> lists, as read back
     done = _resume(out, config, resume, len(axes))
@@ -343,7 +354,7 @@ def _resume(out, config, resume, dims) -> dict:
         return _read_csv(out) if os.path.exists(out) else {}
     directory = os.path.dirname(os.path.abspath(out))
     os.makedirs(directory, exist_ok=True)
-    _atomic_write(meta, lambda f: json.dump(config, f, indent=1), binary=False)
+    atomic_write(meta, lambda f: json.dump(config, f, indent=1), binary=False)
     return {}
 
 
@@ -358,7 +369,7 @@ def _write_csv(path: str, columns: dict) -> None:
     writer.writerow(names)
     for row in zip(*(columns[name] for name in names), strict=True):
         writer.writerow([_format(x) for x in row])
-    _atomic_write(path, lambda f: f.write(text.getvalue()), binary=False)
+    atomic_write(path, lambda f: f.write(text.getvalue()), binary=False)
 
 
 def _format(x) -> str:

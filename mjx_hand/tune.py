@@ -35,10 +35,10 @@ import numpy as np
 import optax
 
 import lspb_jax
-from lspb_jax.io import _atomic_write
+from lspb_jax.io import atomic_write
 from mjx_hand import _sharding
 from mjx_hand.cost import TERMS
-from mjx_hand.objective import Objective, _array_digest, mismatch
+from mjx_hand.objective import Objective, array_digest, mismatch
 
 NAMES = ("accel", "duration", "points")
 
@@ -180,17 +180,20 @@ def tune(
     flags = (tune_accels, tune_durations, tune_points)
     active = [name for name, on in zip(NAMES, flags, strict=True) if on]
 
-    step, decode = _functions(objective, flags, clip_norm, point_range, optimizer_key, optimizer)
+    step, decode = _functions(
+        objective, flags, clip_norm, point_range, optimizer_key, optimizer, mesh
+    )
     params = _sharding.shard_batch(params, mesh)
     fixed = _sharding.shard_batch(fixed, mesh)
-    opt_state = optimizer.init({k: params[k] for k in active})
+    # Placed exactly as the step returns it, so the second step reuses the first's program.
+    opt_state = _sharding.place_like_batch(optimizer.init({k: params[k] for k in active}), mesh, B)
     config = json.loads(
         json.dumps(
             {
                 "objective": objective.fingerprint(),
-                "durations_sha256": _array_digest(durations),
-                "accels_sha256": _array_digest(accels),
-                "points_sha256": _array_digest(points),
+                "durations_sha256": array_digest(durations),
+                "accels_sha256": array_digest(accels),
+                "points_sha256": array_digest(points),
                 "tuned": active,
                 "duration_range": [float(low), float(high)],
                 "point_range": float(point_range),
@@ -216,11 +219,7 @@ def tune(
             checkpoint, config, params, opt_state, columns
         )
         params = _sharding.shard_batch(params, mesh)
-        opt_state = jax.tree.map(
-            lambda saved, like: jax.device_put(saved, like.sharding),
-            opt_state,
-            optimizer.init({k: params[k] for k in active}),
-        )
+        opt_state = _sharding.place_like_batch(opt_state, mesh, B)
     stopped_early = _stalled(improved_step, start, patience) if start else False
     from tqdm.auto import tqdm
 
@@ -296,10 +295,10 @@ def tune(
 _FUNCTIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimizer):
-    """The jitted step and decoder, built once per objective and tuning options."""
+def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimizer, mesh):
+    """The jitted step and decoder, built once per objective, tuning options and mesh."""
     cache = _FUNCTIONS.setdefault(objective, {})
-    key = (flags, clip_norm, point_range, optimizer_key)
+    key = (flags, clip_norm, point_range, optimizer_key, tuple(d.id for d in mesh.devices.flat))
     if key in cache:
         return cache[key]
     active = [name for name, on in zip(NAMES, flags, strict=True) if on]
@@ -324,7 +323,11 @@ def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimize
         trainable = {k: params[k] for k in active}
         updates, opt_state = optimizer.update(grads, opt_state, trainable)
         trainable = optax.apply_updates(trainable, updates)
-        return {**params, **trainable}, opt_state, evaluation, norm
+        # Outputs placed as the inputs were (see place_like_batch): one compile, not two.
+        batch = norm.shape[0]
+        params = _sharding.constrain_like_batch({**params, **trainable}, mesh, batch)
+        opt_state = _sharding.constrain_like_batch(opt_state, mesh, batch)
+        return params, opt_state, evaluation, norm
 
     cache[key] = (step, jax.jit(decode))
     return cache[key]
@@ -383,7 +386,7 @@ def _save(
     arrays["improved_step"] = improved_step
     for name, values in history.items():
         arrays[f"history/{name}"] = np.stack(values)
-    _atomic_write(path, lambda f: np.savez(f, **arrays), binary=True)
+    atomic_write(path, lambda f: np.savez(f, **arrays), binary=True)
 
 
 def _load(path, config, params, opt_state, columns):

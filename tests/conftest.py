@@ -1,16 +1,90 @@
 """Strict JAX settings for the whole suite, and an x64 switch for tests that need it."""
 
 import contextlib
+import importlib.metadata
 import os
+import re
 
 import jax
 import pytest
 from hypothesis import HealthCheck, settings
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONSTRAINTS = os.path.join(ROOT, "constraints.txt")
+
+
+def pinned_versions(path: str = CONSTRAINTS) -> dict[str, str]:
+    """{normalized name: version} of every ``name==version`` line of a constraints file."""
+    pins = {}
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            match = re.match(r"^\s*([A-Za-z0-9_.\-]+)==([^\s;#]+)", line)
+            if match:
+                pins[re.sub(r"[-_.]+", "-", match[1]).lower()] = match[2]
+    return pins
+
+
+def pin_mismatches(pins: dict[str, str]) -> list[str]:
+    """One line per pinned package installed at another version, or missing."""
+    problems = []
+    for name, version in sorted(pins.items()):
+        try:
+            found = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            problems.append(f"{name}: pinned {version}, not installed")
+            continue
+        if found != version:
+            problems.append(f"{name}: pinned {version}, installed {found}")
+    return problems
+
+
+def pytest_sessionstart(session):
+    """Under CI, stop at once unless the installed set is exactly constraints.txt."""
+    if os.environ.get("CI") and os.path.exists(CONSTRAINTS):
+        problems = pin_mismatches(pinned_versions())
+        if problems:
+            pytest.exit(
+                "the installed packages differ from constraints.txt (what CI tested):\n  "
+                + "\n  ".join(problems),
+                returncode=3,
+            )
+
+
 jax.config.update("jax_numpy_rank_promotion", "raise")
-# No persistent compilation cache in the test process: with jax 0.9.2, serializing the
-# tuning step's executable late in a full run crashed the interpreter (twice, in
-# compilation_cache.put/get_executable_and_time). Subprocess tests share one among themselves.
+
+
+def pytest_configure(config):
+    """Settings every test process inherits: xdist workers and the scripts tests start.
+
+    - One persistent compilation cache per test session (a fresh folder), so a
+      program compiled by one process (the gripper's IK, a rollout) is loaded,
+      not compiled again, by the next; it is deleted with the session's tmp.
+    - XLA's CPU backend at optimization level 0: MJX programs compile about 20%
+      faster (tests/test_hand.py: 261 -> 207 s on a 2-core CPU), and the tests'
+      batches are small enough that run time does not matter. LSPB_TEST_XLA_OPT
+      overrides it (e.g. 2, XLA's default).
+    """
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ and not hasattr(config, "workerinput"):
+        import tempfile
+
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="lspb-jax-cache-")
+        config._lspb_cache_dir = os.environ["JAX_COMPILATION_CACHE_DIR"]
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "2")
+    level = os.environ.get("LSPB_TEST_XLA_OPT", "0")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level={level}".strip()
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+
+
+def pytest_unconfigure(config):
+    folder = getattr(config, "_lspb_cache_dir", None)
+    if folder is not None:
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+
 
 settings.register_profile(
     "default",

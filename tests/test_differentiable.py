@@ -5,7 +5,6 @@ mjx_hand/differentiable.py (see its docstring); if the canary fails, MJX has
 become reverse-differentiable by itself and the proxy can go.
 """
 
-import inspect
 import os
 
 import jax
@@ -64,13 +63,42 @@ def box():
     return model, data.replace(qpos=data.qpos.at[1].set(-0.001))  # resting in contact
 
 
-def test_internals_relied_on_are_there():
-    from mujoco.mjx._src import forward, solver
+def scan_lengths(jaxpr, depth=0, found=None):
+    """(nesting depth, length) of every scan in a jaxpr, sub-jaxprs included."""
+    found = [] if found is None else found
+    for equation in jaxpr.eqns:
+        inner_depth = depth
+        if equation.primitive.name == "scan":
+            found.append((depth, int(equation.params["length"])))
+            inner_depth = depth + 1
+        for value in equation.params.values():
+            for sub in value if isinstance(value, tuple | list) else (value,):
+                inner = getattr(sub, "jaxpr", None)
+                if inner is not None:
+                    scan_lengths(getattr(inner, "jaxpr", inner), inner_depth, found)
+    return found
 
-    assert solver.jax is jax, "mjx's solver module no longer reads jax through a module global"
-    assert inspect.getsource(solver.solve).count("jax.lax.while_loop(") == 1
-    assert forward.solver is solver
-    assert "solve" in inspect.unwrap(forward.forward).__code__.co_names
+
+def test_solver_is_capped_at_iterations_and_line_search_keeps_its_own(box):
+    """Behaviour, not source text: what a new MJX release must still do for the swap to hold.
+
+    With the swap, the step has no while loop left; the solver's main loop is a
+    scan of exactly ``opt.iterations`` steps, and inside it the line search
+    still runs ``opt.ls_iterations`` steps. Plain ``mjx.step`` keeps its while loop.
+    """
+    model, data = box
+    model = model.replace(opt=model.opt.replace(iterations=5, ls_iterations=7))
+    with jax.numpy_rank_promotion("allow"):
+        plain = jax.make_jaxpr(lambda d: mjx.step(model, d))(data)
+        fixed = jax.make_jaxpr(lambda d: differentiable.step(model, d))(data)
+    assert count_while(plain.jaxpr) >= 1, "MJX's solver no longer loops with while_loop"
+    assert count_while(fixed.jaxpr) == 0
+    lengths = scan_lengths(fixed.jaxpr)
+    outer = [depth for depth, length in lengths if length == 5]
+    assert outer, f"no solver scan of opt.iterations = 5 steps; scans: {lengths}"
+    assert any(length == 7 and depth > min(outer) for depth, length in lengths), (
+        f"no line-search scan of ls_iterations = 7 inside the solver scan; scans: {lengths}"
+    )
 
 
 def test_proxy_removes_the_while_loop(box):
@@ -125,42 +153,49 @@ def test_gradient_matches_finite_differences_and_forward_is_unchanged():
 
 
 def test_rollout_gradient_is_finite_sane_and_isolated():
-    hand = mjx_hand.Hand.load(GRIPPER)
-    points = jnp.array([[0.0, 0.0, 0.0, 0.0], [0.3, 0.5, 0.3, 0.5]], jnp.float32)
-    durations = jnp.full((2, 1), 0.3, jnp.float32)
+    """Gradient of a contact-free gripper rollout, float64: against central differences to
+    1e-4, finite and of sane size, and a diverging element's zero and isolated."""
+    with x64_enabled():
+        hand = mjx_hand.Hand.load(GRIPPER)
+        points = jnp.array([[0.0, 0.0, 0.0, 0.0], [0.3, 0.5, 0.3, 0.5]], jnp.float64)
+        durations = jnp.full((2, 1), 0.3, jnp.float64)
 
-    def cost(accels, poison):
-        plan = lspb_jax.plan(jnp.stack([points, points]), durations, accels)
-        # Element 0 may be poisoned (a NaN reference) to check isolation.
-        anchors = plan.anchor_positions
-        plan = plan._replace(
-            anchor_positions=anchors.at[0].set(jnp.where(poison, jnp.nan, anchors[0]))
-        )
-        out = mjx_hand.rollout(hand, plan, ctrl_dt=0.01, horizon=0.2, stride=5, differentiable=True)
-        per_element = jnp.sum(out.fingertips[..., -1, 0, :], axis=-1) + jnp.sum(
-            out.q[..., -1, :], axis=-1
-        )
-        return jnp.sum(jnp.where(out.diverged, 0.0, per_element)), out.diverged
+        def cost(accels, poison):
+            plan = lspb_jax.plan(jnp.stack([points, points]), durations, accels)
+            # Element 0 may be poisoned (a NaN reference) to check isolation.
+            anchors = plan.anchor_positions
+            plan = plan._replace(
+                anchor_positions=anchors.at[0].set(jnp.where(poison, jnp.nan, anchors[0]))
+            )
+            out = mjx_hand.rollout(
+                hand, plan, ctrl_dt=0.01, horizon=0.2, stride=5, differentiable=True
+            )
+            per_element = jnp.sum(out.fingertips[..., -1, 0, :], axis=-1) + jnp.sum(
+                out.q[..., -1, :], axis=-1
+            )
+            return jnp.sum(jnp.where(out.diverged, 0.0, per_element)), out.diverged
 
-    accels = jnp.full((2, 2, 4), 60.0, jnp.float32)
-    assert np.all(lspb_jax.plan(jnp.stack([points, points]), durations, accels).feasible)
-    (_, diverged), grad = jax.value_and_grad(cost, has_aux=True)(accels, False)
-    assert not np.any(diverged)
-    grad = np.asarray(grad)
-    assert np.all(np.isfinite(grad)) and np.max(np.abs(grad)) < 1.0  # rad or m per rad/s^2
-    assert np.max(np.abs(grad)) > 1e-6
-    # Central differences through the same forward (float32: loose tolerance).
-    f = jax.jit(lambda a: cost(a, False)[0])
-    h = 2.0
-    for index in [(0, 0, 1), (1, 1, 3)]:
-        e = np.zeros(accels.shape, np.float32)
-        e[index] = h
-        fd = (f(accels + e) - f(accels - e)) / (2 * h)
-        np.testing.assert_allclose(grad[index], fd, rtol=0.1, atol=1e-5)
-    # A diverging element: its gradient is zero, the other's unchanged and finite.
-    (_, diverged), poisoned = jax.value_and_grad(cost, has_aux=True)(accels, True)
-    np.testing.assert_array_equal(diverged, [True, False])
-    poisoned = np.asarray(poisoned)
-    assert np.all(np.isfinite(poisoned))
-    np.testing.assert_array_equal(poisoned[0], 0.0)
-    np.testing.assert_allclose(poisoned[1], grad[1], rtol=1e-5, atol=1e-9)
+        accels = jnp.full((2, 2, 4), 60.0, jnp.float64)
+        assert np.all(lspb_jax.plan(jnp.stack([points, points]), durations, accels).feasible)
+        value_and_grad = jax.jit(jax.value_and_grad(cost, has_aux=True))
+        (_, diverged), grad = value_and_grad(accels, False)
+        assert not np.any(diverged)
+        grad = np.asarray(grad)
+        assert np.all(np.isfinite(grad)) and np.max(np.abs(grad)) < 1.0  # rad or m per rad/s^2
+        assert np.max(np.abs(grad)) > 1e-6
+        # Central differences along a random direction in every acceleration, reusing the
+        # compiled value_and_grad's value.
+        direction = np.random.default_rng(0).normal(size=accels.shape)
+        h = 1e-3
+        plus = float(value_and_grad(accels + h * direction, False)[0][0])
+        minus = float(value_and_grad(accels - h * direction, False)[0][0])
+        np.testing.assert_allclose(
+            np.sum(grad * direction), (plus - minus) / (2 * h), rtol=1e-4, atol=1e-10
+        )
+        # A diverging element: its gradient is zero, the other's unchanged and finite.
+        (_, diverged), poisoned = value_and_grad(accels, True)
+        np.testing.assert_array_equal(diverged, [True, False])
+        poisoned = np.asarray(poisoned)
+        assert np.all(np.isfinite(poisoned))
+        np.testing.assert_array_equal(poisoned[0], 0.0)
+        np.testing.assert_allclose(poisoned[1], grad[1], rtol=1e-10, atol=1e-14)

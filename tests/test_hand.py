@@ -163,6 +163,27 @@ def test_diverged_element_leaves_the_others_bit_identical(gripper, rolled):
         assert np.all(np.isfinite(getattr(bad, field)[0])), field  # frozen at the last good state
 
 
+def test_divergence_partway_keeps_the_frames_before_it(gripper, rolled):
+    """Element 0 goes bad only when its last segment starts (a NaN there): every frame
+    before matches the clean run bit for bit, and from then on it is frozen."""
+    plans, out = rolled
+    last = plans.num_segments - 1
+    poisoned = plans._replace(anchor_positions=plans.anchor_positions.at[0, last].set(jnp.nan))
+    bad = mjx_hand.rollout(gripper, poisoned, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE)
+    np.testing.assert_array_equal(bad.diverged, [True, False])
+    starts = np.asarray(plans.segment_start_times)[0, last]  # (J,) when each joint's NaN begins
+    time = np.asarray(out.time)
+    # A frame ends at `time`; its ticks ran from time - STRIDE * CTRL_DT on.
+    clean = time <= float(np.min(starts)) - CTRL_DT
+    assert 3 <= np.sum(clean) < len(time) - 3, (np.min(starts), time)
+    for field in ("q", "qd", "fingertips", "contact_force"):
+        np.testing.assert_array_equal(getattr(bad, field)[0][clean], getattr(out, field)[0][clean])
+        np.testing.assert_array_equal(getattr(bad, field)[1], getattr(out, field)[1], err_msg=field)
+    frozen = np.asarray(bad.q[0][~clean])
+    assert np.all(np.isfinite(frozen))
+    np.testing.assert_array_equal(frozen[-1], frozen[-2])  # no longer moving
+
+
 def test_grasp_cost_terms(gripper, rolled):
     plans, out = rolled
     frames = out.time.shape[0]
@@ -202,3 +223,30 @@ def test_velocity_feedforward_reduces_lag(gripper, rolled):
         np.asarray(out.tracking_error)[:, moving]
     )
     np.testing.assert_allclose(fed.q[:, -1], out.q[:, -1], atol=2e-3)  # same end pose
+
+
+def test_rollout_errors_name_the_problem(gripper):
+    plans = closing_plans()
+    wrong_joints = lspb_jax.plan(
+        np.zeros((2, 3), np.float32) + [[0.0], [0.2]], np.ones(1, np.float32), 20.0
+    )
+    with pytest.raises(
+        ValueError, match=r"drives 3 joints but the hand has 4 actuated joints \(lf_swing"
+    ):
+        mjx_hand.rollout(gripper, wrong_joints)
+    with pytest.raises(
+        ValueError, match=r"ctrl_dt = 0.003 must be a positive multiple of the timestep 0.002"
+    ):
+        mjx_hand.rollout(gripper, plans, ctrl_dt=0.003)
+    with pytest.raises(ValueError, match="ctrl_dt = 0.0 must be a positive multiple"):
+        mjx_hand.rollout(gripper, plans, ctrl_dt=0.0)
+    assert gripper.palm_mocap_id is None  # a fixed base: it cannot be lifted
+    with pytest.raises(ValueError, match="lift_height needs a hand whose palm is a mocap body"):
+        mjx_hand.rollout(gripper, plans, lift_height=0.05)
+
+    def traced(durations):
+        plan = lspb_jax.plan(plans.points, durations, 20.0)
+        return mjx_hand.rollout(gripper, plan).q
+
+    with pytest.raises(ValueError, match="needs a static horizon"):
+        jax.jit(traced)(plans.durations)

@@ -3,13 +3,13 @@
 import jax
 import numpy as np
 import pytest
+import roboticstoolbox as rtb
+import ruckig
 from conftest import x64_enabled
 from hypothesis import given
 from hypothesis import strategies as st
 
 import lspb_jax
-
-ruckig = pytest.importorskip("ruckig", reason="ruckig (PyPI) is needed for the peer comparison")
 
 
 def closed_form(distance, v, a):
@@ -114,9 +114,6 @@ def test_matches_ruckig_minimum_duration():
 
 
 def test_matches_robotics_toolbox_trapezoidal():
-    rtb = pytest.importorskip(
-        "roboticstoolbox", reason="roboticstoolbox-python (PyPI) for the peer comparison"
-    )
     # trapezoidal(q0, qf, t, V): cruise velocity V over tf = t[-1]; its blend time
     # tb = (q0 - qf + V tf) / V gives our acceleration V / tb.
     for q0, qf, tf, cruise in [(0.0, 1.0, 2.0, 0.75), (0.3, -1.2, 1.5, 1.4), (1.0, 1.8, 3.0, 0.4)]:

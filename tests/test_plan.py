@@ -87,6 +87,27 @@ def test_float32_matches_reference():
     np.testing.assert_allclose(got.qd, want[1], atol=2e-4)
 
 
+def test_large_batch_matches_reference(x64):
+    """B = 4096 plans in one call (the size the benchmarks use); 24 of them, drawn at
+    random, against the float64 reference at 50 shared times."""
+    rng = np.random.default_rng(11)
+    B, n, J = 4096, 5, 12
+    points = rng.uniform(-1, 1, (B, n, J))
+    durations = rng.uniform(0.3, 1.5, (B, n - 1))
+    accels = reference.feasible_accels(points, durations, rng.uniform(1.1, 3.0, (B, n, J)))
+    planned = jax.jit(lspb_jax.plan)(points, durations, accels)
+    assert planned.feasible.shape == (B, J) and bool(np.all(planned.feasible))
+    t = np.linspace(-0.1, float(np.max(planned.duration)) + 0.1, 50)
+    got = jax.jit(lspb_jax.evaluate)(planned, t)
+    assert got.q.shape == (B, 50, J)
+    chosen = rng.choice(B, 24, replace=False)
+    ref, pts = reference.plan(points[chosen], durations[chosen], accels[chosen])
+    want = reference.evaluate(ref, pts, t)
+    for k, name in enumerate(("q", "qd", "qdd")):
+        value = np.asarray(getattr(got, name))[chosen]
+        np.testing.assert_allclose(value, want[k], atol=1e-10, err_msg=name)
+
+
 @given(plan_inputs())
 def test_continuity_and_exact_ends(x64, inputs):
     points, durations, accels = inputs

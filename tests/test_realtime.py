@@ -1,7 +1,5 @@
 """The real-time generator against evaluate, and its jit behaviour."""
 
-import logging
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -48,22 +46,32 @@ def test_one_period_skips_several_segments():
     np.testing.assert_array_equal(sample.qd, 0.0)
 
 
-def test_step_does_not_recompile(caplog):
+def test_step_does_not_recompile():
     rng = np.random.default_rng(0)
     points = rng.uniform(-1, 1, (5, 12)).astype(np.float32)
     durations = np.full(4, 0.5, np.float32)
     accels = reference.feasible_accels(points, durations, 2.0).astype(np.float32)
     planned = lspb_jax.plan(points, durations, accels)
     state = lspb_jax.realtime_init(planned)
-    state = lspb_jax.realtime_step(planned, state, 0.001)[1]
-    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
-        for k in range(2, 30):  # Python floats, NumPy and JAX scalars alike
-            time = [k * 0.001, np.float32(k * 0.001), jnp.float32(k * 0.001)][k % 3]
-            _, state = lspb_jax.realtime_step(planned, state, time)
-        other = lspb_jax.plan(points + 0.1, durations, accels)  # same shapes, new values
-        lspb_jax.realtime_step(other, lspb_jax.realtime_init(other), 0.3)
-    compiles = [r.getMessage() for r in caplog.records if "Compiling jit(_step)" in r.getMessage()]
-    assert compiles == []
+    # The dispatch cache keys on where an argument lives (NumPy or a device
+    # array), so it holds one entry per kind of time; warm each kind once.
+    for time in (0.001, np.float32(0.001), jnp.float32(0.001)):
+        state = lspb_jax.realtime_step(planned, state, time)[1]
+    compiled = lspb_jax.realtime.advance._cache_size()
+    for k in range(2, 30):  # Python floats, NumPy and JAX scalars alike
+        time = [k * 0.001, np.float32(k * 0.001), jnp.float32(k * 0.001)][k % 3]
+        _, state = lspb_jax.realtime_step(planned, state, time)
+    other = lspb_jax.plan(points + 0.1, durations, accels)  # same shapes, new values
+    lspb_jax.realtime_step(other, lspb_jax.realtime_init(other), 0.3)
+    assert lspb_jax.realtime.advance._cache_size() == compiled
+    # A new shape does compile (the count can move at all).
+    shorter = lspb_jax.plan(
+        points[:3],
+        durations[:2],
+        reference.feasible_accels(points[:3], durations[:2], 2.0).astype(np.float32),
+    )
+    lspb_jax.realtime_step(shorter, lspb_jax.realtime_init(shorter), 0.3)
+    assert lspb_jax.realtime.advance._cache_size() == compiled + 1
 
 
 def test_before_start_holds_first_point():

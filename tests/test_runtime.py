@@ -99,3 +99,36 @@ def _saved(tmp_path):
     path = str(tmp_path / "plan.json")
     lspb_jax.save_plan(make_plan(), path)
     return path
+
+
+def test_time_stepping_backwards_is_answered_for_its_own_time(x64, tmp_path):
+    """Both generators, fed a clock that jitters and jumps back, match the reference at each time."""
+    rng = np.random.default_rng(4)
+    points = rng.uniform(-1, 1, (5, 3))
+    durations = rng.uniform(0.2, 1.0, 4)
+    accels = reference.feasible_accels(points, durations, rng.uniform(1.2, 3, (5, 3)))
+    planned = lspb_jax.plan(points, durations, accels)
+    path = str(tmp_path / "plan.npz")
+    lspb_jax.save_plan(planned, path)
+    generator = lspb_runtime.Generator(lspb_runtime.load(path))
+    end = float(planned.duration)
+    times = np.concatenate([
+        np.linspace(0.0, end, 40),                # forward,
+        [end * 0.9, end * 0.2, -0.1, end * 0.5],  # big jumps back, before the start,
+        np.linspace(end * 0.5, end * 0.45, 6),    # a clock running backwards,
+        rng.uniform(-0.05, end + 0.1, 40),        # and random order.
+    ])  # fmt: skip
+    joints, first = reference.plan(points, durations, accels)
+    expected = reference.evaluate(joints, first, times)  # (3, T, J)
+    state = lspb_jax.realtime_init(planned)
+    for i, time in enumerate(times):
+        sample, state = lspb_jax.realtime_step(planned, state, time)
+        q, qd, _ = generator.step(float(time))
+        for name, got in (
+            ("jax q", sample.q),
+            ("jax qd", sample.qd),
+            ("runtime q", q),
+            ("runtime qd", qd),
+        ):
+            want = expected[0 if name.endswith(" q") else 1, i]
+            np.testing.assert_allclose(got, want, atol=1e-12, err_msg=f"{name}, t = {time}")

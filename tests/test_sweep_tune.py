@@ -106,6 +106,10 @@ def test_bad_sweep_arguments(setup, tmp_path):
     base = dict(durations=task.durations, accels=task.accels, progress=False)
     with pytest.raises(ValueError, match="too small to hold one chunk"):
         sweep(objective, AXES, num=4, memory_budget=1e3, **base)
+    # chunk_size from the memory budget: 2.5 rollouts' worth holds 2 settings.
+    from mjx_hand.sweep import chunk_size_for
+
+    assert chunk_size_for(objective, 6, 2.5 * objective.bytes_per_element()) == 2
     with pytest.raises(ValueError, match=r"duplicated \['start'\]"):
         sweep(objective, (AXES[0], AXES[0]), num=4, **base)
     with pytest.raises(ValueError, match=r"reserved \['total'\]"):
@@ -119,10 +123,24 @@ def test_bad_sweep_arguments(setup, tmp_path):
 # ---------------------------------------------------------------- the sweep
 
 
+def evaluate_in_fours(objective, durations, accels):
+    """The objective on the sweep's own program (batches of 4 on the batch mesh)."""
+    from mjx_hand import _sharding
+
+    mesh = _sharding.batch_mesh()
+    pieces = []
+    for begin in range(0, len(durations), 4):
+        index = np.arange(begin, begin + 4).clip(max=len(durations) - 1)
+        out = objective(*_sharding.shard_batch((durations[index], accels[index]), mesh))
+        count = min(4, len(durations) - begin)
+        pieces.append(jax.tree.map(lambda x, count=count: np.asarray(x)[:count], out))
+    return jax.tree.map(lambda *x: np.concatenate(x), *pieces)
+
+
 def test_sweep_matches_direct_evaluation(setup, swept):
     _, task, objective = setup
     result, _ = swept
-    evaluation = objective(result.durations, result.accels)
+    evaluation = evaluate_in_fours(objective, result.durations, result.accels)
     np.testing.assert_allclose(result.total, np.asarray(evaluation.cost.total), rtol=1e-6)
     for name in mjx_hand.TERMS:
         np.testing.assert_allclose(
@@ -132,6 +150,23 @@ def test_sweep_matches_direct_evaluation(setup, swept):
     assert 0 <= result.best < 6 and result.total[result.best] == np.min(result.total)
     valid = np.sort(result.total)
     assert result.total[result.median] == valid[3]
+
+
+def test_flagged_settings_cost_the_penalty_and_are_skipped(setup):
+    """A factor of 0.05 on the later blends is below their feasibility bound."""
+    _, task, objective = setup
+    axes = (AXES[0], Axis("rest", 0.05, 3.0, points=(1, 2)))
+    result = sweep(
+        objective, axes, num=4, method="grid", durations=task.durations, accels=task.accels,
+        chunk_size=4, progress=False,
+    )  # fmt: skip
+    low = result.values[:, 1] < 0.1
+    np.testing.assert_array_equal(result.feasible, ~low)
+    np.testing.assert_array_equal(result.total[low], objective.infeasible_penalty)
+    assert np.all(result.total[~low] < objective.infeasible_penalty)
+    assert result.feasible[result.best] and result.feasible[result.median]
+    valid = np.sort(result.total[~low])
+    assert result.total[result.median] == valid[len(valid) // 2]
 
 
 def test_sweep_table_round_trips_through_csv(swept, tmp_path):
@@ -171,22 +206,20 @@ def test_sweep_resumes_without_recomputing(setup, swept, tmp_path, monkeypatch):
         return original(self, *args)
 
     monkeypatch.setattr(Objective, "__call__", counted)
-    # A budget of 2.5 rollouts makes chunks of 2 settings.
-    budget = 2.5 * objective.bytes_per_element()
     kwargs = dict(
         num=6, method="sobol", durations=task.durations, accels=task.accels,
-        memory_budget=budget, out=out, progress=False,
+        chunk_size=4, out=out, progress=False,
     )  # fmt: skip
     interrupt_at = 2
     with pytest.raises(Interrupt):
         sweep(objective, AXES, **kwargs)
     from mjx_hand.sweep import _read_csv
 
-    assert calls == [2, 2] and len(_read_csv(out)["total"]) == 2  # the first chunk was saved
+    assert calls == [4, 4] and len(_read_csv(out)["total"]) == 4  # the first chunk was saved
     calls.clear()
     interrupt_at = None
     resumed = sweep(objective, AXES, **kwargs)
-    assert calls == [2, 2]  # only the two chunks that had not finished
+    assert calls == [4]  # only the chunk that had not finished
     np.testing.assert_allclose(resumed.total, result.total, rtol=1e-6)
     # Finished: a third call recomputes nothing.
     calls.clear()
@@ -291,32 +324,39 @@ def test_bad_tuning_arguments(tuning):
 
 
 def test_rollout_cost_gradient_matches_finite_differences(capsys):
-    """Autodiff of the full rollout grasp cost against central differences, float64.
+    """Autodiff of the full rollout grasp cost against central differences, float64,
+    through the parametrization tune optimizes (accelerations from ``theta`` by
+    ``lspb_jax.accels_from_params``, which also depends on the durations).
 
-    Checked: both durations, the two accelerations and the interior via-point
-    coordinate with the largest gradients. Measured on the 2-core CPU
-    (2026-12-12): relative differences 0.5% (durations) and 0.1% (accelerations);
+    Checked: both durations, the two ``theta`` entries and the interior via-point
+    coordinate with the largest gradients. One compiled value_and_grad serves the
+    gradient and the differences. Measured on the 2-core CPU (2026-12-16, XLA -O0):
+    relative differences 0.49% and 0.91% (durations), 1e-7 (theta), 5e-8 (points);
     the physics (contacts, a 4-iteration solver) is only piecewise smooth.
     """
+    import lspb_jax
+
     with x64_enabled():
         hand = mjx_hand.Hand.load(GRIPPER)
         task = mjx_hand.default_task(hand, durations=(0.1, 0.1))
         objective = Objective.create(hand, task, hold=0.05)
         durations = jnp.asarray(task.durations, jnp.float64)[None]
-        accels = jnp.asarray(task.accels, jnp.float64)[None] * 1.3
         points = jnp.asarray(objective.points, jnp.float64)[None]
-        args = [durations, accels, points]
+        accels = jnp.asarray(task.accels, jnp.float64)[None] * 1.3
+        theta = lspb_jax.accels_to_params(points, durations, accels)
+        args = [durations, theta, points]
 
-        @jax.jit
-        def total(durations, accels, points):
+        def total(durations, theta, points):
+            accels = lspb_jax.accels_from_params(points, durations, theta)
             return jnp.sum(objective.evaluate(durations, accels, points).cost.total)
 
-        grads = jax.grad(total, argnums=(0, 1, 2))(*args)
-        accel_order = np.argsort(-np.abs(np.asarray(grads[1])).reshape(-1))[:2]
+        value_and_grad = jax.jit(jax.value_and_grad(total, argnums=(0, 1, 2)))
+        _, grads = value_and_grad(*args)
+        theta_order = np.argsort(-np.abs(np.asarray(grads[1])).reshape(-1))[:2]
         point_grad = np.abs(np.asarray(grads[2]))
         point_grad[:, [0, -1]] = 0.0  # the interior point
         checks = [(0, (0, 0)), (0, (0, 1))]
-        checks += [(1, np.unravel_index(i, accels.shape)) for i in accel_order]
+        checks += [(1, np.unravel_index(i, theta.shape)) for i in theta_order]
         checks.append((2, np.unravel_index(np.argmax(point_grad), points.shape)))
         rows = []
         for arg, index in checks:
@@ -325,19 +365,25 @@ def test_rollout_cost_gradient_matches_finite_differences(capsys):
             h = 1e-6 * max(abs(float(x[index])), 1.0)
             plus, minus = list(args), list(args)
             plus[arg], minus[arg] = x.at[index].add(h), x.at[index].add(-h)
-            fd = (float(total(*plus)) - float(total(*minus))) / (2 * h)
-            rows.append(
-                (("durations", "accels", "points")[arg], index, float(grads[arg][index]), fd)
-            )
+            fd = (float(value_and_grad(*plus)[0]) - float(value_and_grad(*minus)[0])) / (2 * h)
+            name = ("durations", "theta", "points")[arg]
+            rows.append((f"{name}{list(index)}", float(grads[arg][index]), fd))
+        # A plan too long for the rollout (3x the task's, over max_duration = 1.5x): the
+        # penalty, with a zero gradient, from the same compiled program.
+        penalty, zero = value_and_grad(3.0 * durations, theta, points)
+        assert float(penalty) == objective.infeasible_penalty
+        for g in zero:
+            np.testing.assert_array_equal(g, 0.0)
     with capsys.disabled():
-        for name, index, g, fd in rows:
+        for name, g, fd in rows:
             print(
-                f"\n  d cost / d {name}{list(index)}: autodiff {g:.6e}, central FD {fd:.6e}, "
-                f"relative difference {abs(g - fd) / abs(fd):.2e}"
+                f"\n  d cost / d {name}: autodiff {g:.6e}, "
+                f"central FD {fd:.6e}, relative difference {abs(g - fd) / abs(fd):.2e}"
             )
-    for name, index, g, fd in rows:
-        assert np.isfinite(g) and abs(fd) > 1e-8, (name, index)
-        np.testing.assert_allclose(g, fd, rtol=2e-2, err_msg=f"{name}{index}")
+    for name, g, fd in rows:
+        assert np.isfinite(g) and abs(fd) > 1e-8, name
+        # Measured at XLA -O0 (2026-12-16): durations 0.49% and 0.91%, theta 1e-7, points 5e-8.
+        np.testing.assert_allclose(g, fd, rtol=1.5e-2, err_msg=name)
 
 
 # ---------------------------------------------------------------- many devices
@@ -390,14 +436,17 @@ print(json.dumps({"sweep": swept.total.tolist(), "tune": runs}))
 def test_sharded_over_devices_matches_one_device(swept):
     """A rollout sweep over 4 (forced host) devices against the fixture's one device, and
     tuning (of a plan-only objective, to keep the test fast) over 4 devices against one."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    # Added to the session's flags (conftest.py): other XLA settings give other rounding.
+    flags = os.environ.get("XLA_FLAGS", "")
+    env = dict(os.environ, XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count=4")
     result = subprocess.run(
         [sys.executable, "-c", SHARDED, GRIPPER], cwd=ROOT, env=env, capture_output=True,
         text=True, timeout=1400, check=False,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     out = json.loads(result.stdout.strip().splitlines()[-1])
-    np.testing.assert_allclose(out["sweep"], swept[0].total, rtol=1e-6)
+    # 4 devices against 1 at XLA -O0 (the suite's setting): 1.04e-6 relative measured.
+    np.testing.assert_allclose(out["sweep"], swept[0].total, rtol=1e-5)
     one, four = np.array(out["tune"]["one"]), np.array(out["tune"]["four"])
     assert one.shape == (5, 8) and np.all(one[-1] < one[0])  # it tuned
     np.testing.assert_allclose(four, one, rtol=1e-6)

@@ -1,0 +1,91 @@
+"""tune's options on a plan-only objective (no MJX: fast): what is frozen stays, ranges hold,
+clipping is per element, and via points move only inside their range."""
+
+import numpy as np
+import optax
+import pytest
+from plan_objective import PlanCost
+
+import lspb_jax
+from mjx_hand.tune import tune
+
+START_DURATIONS = np.array([[0.9, 1.0], [0.8, 0.7]], np.float32)
+START_ACCELS = np.full((2, 3, 3), 20.0, np.float32)
+QUIET = dict(progress=False)
+
+
+def test_frozen_accels_keep_their_parameters():
+    objective = PlanCost()
+    points = np.broadcast_to(objective.points, START_ACCELS.shape)
+    start = lspb_jax.accels_to_params(points, START_DURATIONS, START_ACCELS)
+    result = tune(objective, START_DURATIONS, START_ACCELS, steps=5, tune_accels=False, **QUIET)
+    np.testing.assert_array_equal(result.params["accel"], np.asarray(start, np.float32))
+    assert not np.allclose(result.durations, START_DURATIONS)  # durations did move
+
+
+def test_frozen_durations_stay():
+    objective = PlanCost()
+    result = tune(objective, START_DURATIONS, START_ACCELS, steps=5, tune_durations=False, **QUIET)
+    np.testing.assert_allclose(result.durations, START_DURATIONS, rtol=1e-6)
+    assert not np.allclose(result.accels, START_ACCELS)  # accelerations did move
+
+
+@pytest.mark.parametrize("weight, bound", [(50.0, "low"), (-50.0, "high")])
+def test_duration_range_holds_against_a_cost_pushing_out(weight, bound):
+    low, high = 0.8, 1.2
+    objective = PlanCost(duration_weight=weight, effort=0.0)
+    result = tune(
+        objective, START_DURATIONS, START_ACCELS, steps=60, duration_range=(low, high),
+        optimizer=optax.adam(0.5), clip_norm=None, **QUIET,
+    )  # fmt: skip
+    ratio = result.durations / START_DURATIONS
+    assert np.all(ratio >= low * (1 - 1e-6)) and np.all(ratio <= high * (1 + 1e-6)), ratio
+    limit = low if bound == "low" else high
+    np.testing.assert_allclose(ratio, limit, rtol=2e-2)  # pushed to the bound, not past it
+
+
+def test_clipping_is_per_element():
+    """Element 1's iterates do not depend on element 0, whose gradient is clipped."""
+    objective = PlanCost(effort=1.0)
+    runs = []
+    for first_accel in (20.0, 400.0):  # element 0: mild, then a huge effort gradient
+        accels = START_ACCELS.copy()
+        accels[0] = first_accel
+        runs.append(tune(objective, START_DURATIONS, accels, steps=4, clip_norm=1.0, **QUIET))
+    assert np.all(runs[1].history["grad_norm"][:, 0] > 1.0)  # element 0 was clipped
+    for name in ("total", "grad_norm"):
+        np.testing.assert_array_equal(runs[0].history[name][:, 1], runs[1].history[name][:, 1])
+    np.testing.assert_array_equal(runs[0].accels[1], runs[1].accels[1])
+    assert not np.array_equal(runs[0].history["total"][:, 0], runs[1].history["total"][:, 0])
+
+
+def test_tune_points_moves_only_interior_points_within_range():
+    point_range = 0.05
+    objective = PlanCost(effort=0.0, goal_offset=1.0)  # the goal lies far outside the range
+    result = tune(
+        objective, START_DURATIONS, START_ACCELS, steps=40, tune_points=True,
+        point_range=point_range, optimizer=optax.adam(0.3), **QUIET,
+    )  # fmt: skip
+    offset = result.points - objective.points
+    np.testing.assert_array_equal(offset[:, [0, -1]], 0.0)  # the end points stay
+    assert np.all(np.abs(offset[:, 1:-1]) <= point_range * (1 + 1e-6))
+    assert np.all(offset[:, 1:-1] > 0.9 * point_range)  # pulled towards the goal, to the edge
+    assert np.all(lspb_jax.plan(result.points, result.durations, result.accels).feasible)
+
+
+def test_the_tuning_step_is_traced_once():
+    """Five steps, one trace of the step (objective.evaluate runs in Python only when traced).
+
+    The optimizer state used to start unplaced while the step returned it split
+    over the batch mesh, so the second step traced and compiled everything again.
+    """
+
+    class Counting(PlanCost):
+        traces = 0
+
+        def evaluate(self, durations, accels, points):
+            Counting.traces += 1
+            return super().evaluate(durations, accels, points)
+
+    tune(Counting(), START_DURATIONS, START_ACCELS, steps=5, **QUIET)
+    assert Counting.traces == 1
