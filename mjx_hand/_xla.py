@@ -13,9 +13,10 @@ runs independent thunks at the same time, on the same pool: two such
 factorizations started at once occupy both threads of a 2-core machine's pool,
 each waiting for pieces only a free pool thread could run. With the scheduler
 off, thunks run one after another, one pool thread waits and the other works
-(the same script then ran at B=128 and 256; jax 0.9.2 has no such split).
-The setting changes only the CPU backend's thunk order, never a result; GPU
-backends ignore it.
+(the same script then ran at B=128 and 256; under jax 0.9.2 it never hung).
+The setting changes the order in which the CPU backend runs independent
+thunks (results were not compared against the scheduler on); GPU backends
+ignore it.
 
 :func:`apply` adds the flag to ``XLA_FLAGS`` unless the user set it either way.
 It takes effect only if no JAX backend has started yet, so ``mjx_hand`` calls
