@@ -47,6 +47,13 @@ def parser(doc: str, experiment: str) -> argparse.ArgumentParser:
         default=None,
         help="palm lift [m] (default 0.06 with a mocap palm)",
     )
+    p.add_argument(
+        "--backend",
+        choices=("auto", "mjx", "mujoco"),
+        default="auto",
+        help="forward rollouts (sweeps, sampling baselines) on MJX or C MuJoCo threads; "
+        "auto: MJX with a GPU, else C MuJoCo. Gradients always use MJX",
+    )
     p.add_argument("--jax-cache", default=JAX_CACHE, help="compilation cache ('' for none)")
     return p
 
@@ -64,7 +71,19 @@ def start(args) -> str:
         raise SystemExit(f"error: results folder {folder} exists; pass another --name or --out")
     os.makedirs(folder)
     write_json(os.path.join(folder, "config.json"), vars(args))
-    write_json(os.path.join(folder, "env.json"), environment())
+    env = environment()
+    if hasattr(args, "backend"):
+        from mjx_hand.backend import resolve_backend
+        from mjx_hand.cpu_rollout import threads
+
+        env["forward_backend"] = resolve_backend(args.backend)
+        where = (
+            f"C MuJoCo, {threads()} threads"
+            if env["forward_backend"] == "mujoco"
+            else f"MJX on {jax.devices()[0].device_kind}"
+        )
+        print(f"forward rollouts: {env['forward_backend']} ({where}; --backend {args.backend})")
+    write_json(os.path.join(folder, "env.json"), env)
     return folder
 
 
@@ -121,7 +140,13 @@ def setup(args, *, differentiable: bool = True):
     lift = args.lift_height
     if lift is None:
         lift = 0.06 if hand.palm_mocap_id is not None else 0.0
-    objective = Objective.create(hand, task, lift_height=lift, differentiable=differentiable)
+    objective = Objective.create(
+        hand,
+        task,
+        lift_height=lift,
+        differentiable=differentiable,
+        backend=getattr(args, "backend", "auto"),
+    )
     return hand, task, objective
 
 

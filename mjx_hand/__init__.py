@@ -1,17 +1,19 @@
 """mjx_hand: LSPB plans on a dexterous hand in MuJoCo MJX.
 
 The embedded three-finger hand (or any MJCF hand), batched inverse
-kinematics, batched rollouts of :mod:`lspb_jax` plans, a grasp cost, batch
-sweeps (:func:`sweep`) and gradient tuning (:func:`tune`) of an
-:class:`Objective`.
+kinematics, batched rollouts of :mod:`lspb_jax` plans (MJX, or C MuJoCo
+threads for forward runs: :func:`cpu_rollout`), a grasp cost, batch sweeps
+(:func:`sweep`) and gradient tuning (:func:`tune`) of an :class:`Objective`.
 """
 
 # First, before anything can start a JAX backend: the CPU XLA setting MJX needs
 # (importing it applies it; see mjx_hand/_xla.py).
 from mjx_hand import _xla  # noqa: F401
+from mjx_hand.backend import BACKENDS, default_backend
 from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
 from mjx_hand.ik import IKResult, fingertip_positions, solve_ik
 from mjx_hand.model import DEFAULT_MODEL, Hand
+from mjx_hand.cpu_rollout import cpu_rollout
 from mjx_hand.objective import Evaluation, Objective
 from mjx_hand.rollout import Rollout, rollout
 from mjx_hand.sweep import Axis, SweepResult, sweep
@@ -19,6 +21,7 @@ from mjx_hand.task import Task, default_task
 from mjx_hand.tune import TuneResult, tune
 
 __all__ = [
+    "BACKENDS",
     "Axis",
     "DEFAULT_MODEL",
     "DEFAULT_WEIGHTS",
@@ -32,6 +35,8 @@ __all__ = [
     "SweepResult",
     "Task",
     "TuneResult",
+    "cpu_rollout",
+    "default_backend",
     "default_task",
     "fingertip_positions",
     "grasp_cost",

@@ -69,6 +69,9 @@ class Hand:
     """(qpos address, qpos address driving it, gain) of joints coupled to others."""
     tendon: bool
     """True for the tendon-driven variant."""
+    spec: mujoco.MjSpec | None = None
+    """The spec ``mj_model`` was compiled from (None when made with :meth:`from_model`);
+    :func:`mjx_hand.cpu_rollout` adds its recording sensors to a copy."""
 
     @property
     def num_joints(self) -> int:
@@ -157,6 +160,7 @@ class Hand:
         mj_model = spec.compile()
         return cls.from_model(
             mj_model,
+            spec=spec,
             tendon=tendon,
             actuated_joints=actuated_joints,
             fingertips=fingertips,
@@ -174,8 +178,10 @@ class Hand:
         fingertips=None,
         object_body=None,
         palm_body=None,
+        spec: mujoco.MjSpec | None = None,
     ) -> Hand:
-        """Resolve names and indices of a compiled ``mujoco.MjModel`` (see :meth:`load`)."""
+        """Resolve names and indices of a compiled ``mujoco.MjModel`` (see :meth:`load`);
+        ``spec``, if given, is the one it was compiled from."""
         m = mj_model
         name = lambda kind, i: mujoco.mj_id2name(m, kind, i)  # noqa: E731
         joint_of_actuator = {}
@@ -299,6 +305,7 @@ class Hand:
             palm_mocap_id=mocap_id,
             coupled=tuple(coupled),
             tendon=tendon,
+            spec=spec,
         )
 
 

@@ -6,6 +6,11 @@ hold) and the cost weights. Called on ``(durations, accels[, points])`` with a
 batch ``B`` it plans, rolls out and scores every element in one jit, and
 returns the :class:`~mjx_hand.Cost` together with per-element flags.
 
+Forward calls (``objective(durations, accels)``) run on ``backend``:
+``"mjx"``, ``"mujoco"`` (C MuJoCo threads, :func:`mjx_hand.cpu_rollout`) or
+``"auto"`` (MJX with a GPU, C MuJoCo without; :mod:`mjx_hand.backend`).
+:meth:`Objective.evaluate`, what gradients go through, is always MJX.
+
 The rollout has a static length: plans may end at any time up to
 ``max_duration``; the palm starts lifting ``settle`` after that and the
 rollout ends ``hold`` after the lift. A plan longer than ``max_duration`` is
@@ -30,7 +35,9 @@ import mujoco
 import numpy as np
 
 import lspb_jax
+from mjx_hand.backend import resolve_backend
 from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
+from mjx_hand.cpu_rollout import cpu_rollout, cpu_values_per_step
 from mjx_hand.model import Hand, mjx
 from mjx_hand.rollout import rollout
 from mjx_hand.task import Task
@@ -70,6 +77,11 @@ class Objective:
     infeasible_penalty: float = 1e3
     cost_options: tuple = ()
     """Extra keyword arguments of :func:`mjx_hand.grasp_cost`, as ``(name, value)`` pairs."""
+    backend: str = "auto"
+    """What runs forward calls: ``"mjx"``, ``"mujoco"`` or ``"auto"`` (see the module doc)."""
+
+    def __post_init__(self):
+        resolve_backend(self.backend)  # an unknown name fails here, not at the first call
 
     @classmethod
     def create(
@@ -136,6 +148,17 @@ class Objective:
             **known,
         )
 
+    def with_backend(self, backend: str) -> Objective:
+        """This objective with forward calls on ``backend`` (itself if unchanged)."""
+        if backend == self.backend:
+            return self
+        return dataclasses.replace(self, backend=backend)
+
+    @property
+    def forward_backend(self) -> str:
+        """The backend forward calls run on (``"auto"`` resolved)."""
+        return resolve_backend(self.backend)
+
     @property
     def lift_start(self) -> float:
         """When the palm starts lifting [s]."""
@@ -160,19 +183,54 @@ class Objective:
             points = jnp.broadcast_to(
                 jnp.asarray(self.points), (*durations.shape[:-1], *self.points.shape)
             )
-        return self._jitted(durations, jnp.asarray(accels), jnp.asarray(points))
+        if self.forward_backend == "mujoco":
+            return self._evaluate_cpu(durations, jnp.asarray(accels), jnp.asarray(points))
+        return self._jit("evaluate", self.evaluate)(durations, jnp.asarray(accels), jnp.asarray(points))
 
-    @property
-    def _jitted(self):
-        # One jitted function per objective (the objective is static: hashed by identity).
-        if "_fn" not in self.__dict__:
-            object.__setattr__(self, "_fn", jax.jit(self.evaluate))
-        return self.__dict__["_fn"]
+    def _jit(self, key: str, fn):
+        # One jitted function per objective and use (the objective is static: hashed by identity).
+        key = "_fn_" + key
+        if key not in self.__dict__:
+            object.__setattr__(self, key, jax.jit(fn))
+        return self.__dict__[key]
 
-    def evaluate(self, durations, accels, points) -> Evaluation:
-        """The unjitted batch evaluation (to compose under your own jit/grad/vmap)."""
+    def _evaluate_cpu(self, durations, accels, points) -> Evaluation:
+        """A forward batch on C MuJoCo: plan and score in JAX, simulate in ``mujoco.rollout``."""
+        planned, feasible = self._jit("plan", self._plan)(durations, accels, points)
+        out = cpu_rollout(
+            self.hand,
+            planned,
+            ctrl_dt=self.ctrl_dt,
+            stride=self.stride,
+            horizon=self.horizon,
+            lift_height=self.lift_height,
+            lift_start=self.lift_start,
+            lift_duration=self.lift_duration,
+        )
+        dtype = planned.points.dtype
+        out = out._replace(**{f: np.asarray(getattr(out, f), dtype) for f in out._fields if f != "diverged"})
+        return self._jit("score", self._score)(planned, feasible, out)
+
+    def _plan(self, durations, accels, points):
         planned = lspb_jax.plan(points, durations, accels)
         feasible = jnp.all(planned.feasible, axis=-1) & (planned.duration <= self.max_duration)
+        return planned, feasible
+
+    def _score(self, planned, feasible, out) -> Evaluation:
+        targets = jnp.broadcast_to(
+            jnp.asarray(self.targets), (*planned.duration.shape, *self.targets.shape)
+        )
+        cost = grasp_cost(planned, out, targets, weights=self.weights, **dict(self.cost_options))
+        total = jnp.where(
+            feasible,
+            cost.total,
+            jax.lax.stop_gradient(jnp.full_like(cost.total, self.infeasible_penalty)),
+        )
+        return Evaluation(Cost(total, cost.terms), feasible, out.diverged)
+
+    def evaluate(self, durations, accels, points) -> Evaluation:
+        """The unjitted batch evaluation on MJX (to compose under your own jit/grad/vmap)."""
+        planned, feasible = self._plan(durations, accels, points)
         out = rollout(
             self.hand,
             planned,
@@ -184,24 +242,19 @@ class Objective:
             lift_duration=self.lift_duration,
             differentiable=self.differentiable,
         )
-        targets = jnp.broadcast_to(
-            jnp.asarray(self.targets), (*durations.shape[:-1], *self.targets.shape)
-        )
-        cost = grasp_cost(planned, out, targets, weights=self.weights, **dict(self.cost_options))
-        total = jnp.where(
-            feasible,
-            cost.total,
-            jax.lax.stop_gradient(jnp.full_like(cost.total, self.infeasible_penalty)),
-        )
-        return Evaluation(Cost(total, cost.terms), feasible, out.diverged)
+        return self._score(planned, feasible, out)
 
     def bytes_per_element(self) -> int:
-        """Estimated device memory of one batch element's forward rollout [bytes].
+        """Estimated memory of one batch element's forward rollout [bytes].
 
-        The MJX state (``mjx.Data``) times 16, for the scan carries and the
-        solver's temporaries, plus the recorded frames. An estimate: it sizes
-        sweep chunks; compare ``jax.jit(...).lower(...).compile().memory_analysis()``.
+        On MJX: the MJX state (``mjx.Data``) times 16, for the scan carries and
+        the solver's temporaries, plus the recorded frames; compare
+        ``jax.jit(...).lower(...).compile().memory_analysis()``. On C MuJoCo:
+        every step's state, sensors and controls (float64). An estimate: it
+        sizes sweep chunks.
         """
+        if self.forward_backend == "mujoco":
+            return int(8 * self.num_steps * cpu_values_per_step(self.hand))
         with jax.numpy_rank_promotion("allow"):
             data = jax.eval_shape(mjx.make_data, self.hand.model)
         state = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(data))
@@ -231,6 +284,7 @@ class Objective:
             "differentiable": self.differentiable,
             "infeasible_penalty": self.infeasible_penalty,
             "cost_options": json.loads(json.dumps(dict(self.cost_options))),
+            "backend": self.forward_backend,
         }
 
 

@@ -26,6 +26,7 @@ import numpy as np
 
 import lspb_jax
 from lspb_jax.realtime import advance
+from mjx_hand import control
 from mjx_hand import differentiable as _differentiable
 from mjx_hand.model import Hand, mjx
 
@@ -57,22 +58,6 @@ class Rollout(NamedTuple):
     """(..., K) sum of squared actuator forces [N^2 m^2]."""
     diverged: jax.Array
     """(...,) bool: the element's state became non-finite or ran away."""
-
-
-class Config(NamedTuple):
-    """Static rollout options (hashable)."""
-
-    ctrl_dt: float
-    substeps: int
-    num_ticks: int
-    stride: int
-    velocity_feedforward: bool
-    lift_start: float
-    lift_height: float
-    lift_duration: float
-    remat: bool
-    max_speed: float
-    differentiable: bool
 
 
 def rollout(
@@ -125,38 +110,20 @@ def rollout(
             f"the plan drives {plan.num_joints} joints but the hand has {hand.num_joints} actuated joints "
             f"({', '.join(hand.joint_names)})"
         )
-    substeps = int(round(ctrl_dt / hand.timestep))
-    if substeps < 1 or abs(substeps * hand.timestep - ctrl_dt) > 1e-9:
-        raise ValueError(
-            f"ctrl_dt = {ctrl_dt} must be a positive multiple of the timestep {hand.timestep}"
-        )
-    if lift_height and hand.palm_mocap_id is None:
-        raise ValueError("lift_height needs a hand whose palm is a mocap body")
     traced = isinstance(plan.duration, jax.core.Tracer)
-    if traced and (horizon is None or (lift_height and lift_start is None)):
-        raise ValueError(
-            "rollout inside jit/grad needs a static horizon (and lift_start when lifting): "
-            "pass horizon=... [s]"
-        )
-    if lift_start is None:
-        plan_end = horizon if traced else float(np.max(np.asarray(plan.duration)))
-    else:
-        plan_end = lift_start
-    if horizon is None:
-        horizon = plan_end + (lift_duration + 0.2 if lift_height else 0.1)
-    num_ticks = int(np.ceil(horizon / ctrl_dt / stride)) * stride
-    config = Config(
-        ctrl_dt=float(ctrl_dt),
-        substeps=substeps,
-        num_ticks=num_ticks,
-        stride=int(stride),
-        velocity_feedforward=bool(velocity_feedforward),
-        lift_start=float(plan_end),
-        lift_height=float(lift_height),
-        lift_duration=float(lift_duration),
-        remat=bool(differentiable if remat is None else remat),
-        max_speed=float(max_speed),
-        differentiable=bool(differentiable),
+    config = control.make_config(
+        hand,
+        None if traced else float(np.max(np.asarray(plan.duration))),
+        ctrl_dt=ctrl_dt,
+        horizon=horizon,
+        stride=stride,
+        velocity_feedforward=velocity_feedforward,
+        lift_height=lift_height,
+        lift_start=lift_start,
+        lift_duration=lift_duration,
+        remat=remat,
+        differentiable=differentiable,
+        max_speed=max_speed,
     )
     batch = plan.batch_shape
     flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[len(batch) :]), plan)
@@ -170,9 +137,9 @@ def rollout(
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled(hand: Hand, config: Config):
+def _compiled(hand: Hand, config: control.Config):
     """One jitted batched rollout per hand and configuration."""
-    gains = _position_gains(hand)
+    gains = control.position_gains(hand)
     physics_step = _differentiable.step if config.differentiable else mjx.step
     physics_forward = _differentiable.forward if config.differentiable else mjx.forward
     palm_mocap = hand.palm_mocap_id
@@ -192,15 +159,12 @@ def _compiled(hand: Hand, config: Config):
             data, state, diverged = carry
             time = index * config.ctrl_dt
             sample, state = advance(plan, state, time)
-            target = sample.q
-            if config.velocity_feedforward:
-                target = target + gains[1] / gains[0] * sample.qd
+            target = control.actuator_target(
+                sample.q, sample.qd, gains, config.velocity_feedforward
+            )
             ctrl = data.ctrl.at[hand.actuator_ids].set(target)
             if palm_mocap is not None and config.lift_height:
-                lift = config.lift_height * _smooth_fraction(
-                    (time - config.lift_start) / config.lift_duration
-                )
-                mocap = mocap0.at[palm_mocap, 2].add(lift)
+                mocap = mocap0.at[palm_mocap, 2].add(control.lift(time, config))
             else:
                 mocap = mocap0
             # Cotangents that come back non-finite from a diverging step stop here.
@@ -293,19 +257,6 @@ def fingertip_contact_forces(hand: Hand, model, data, fingertip_bodies, object_b
     return jnp.sum(jnp.where(weight, normal[:, None], 0.0), axis=0)
 
 
-def _position_gains(hand: Hand) -> tuple[jax.Array, jax.Array]:
-    """(kp, kv) of each actuated joint's position actuator (biasprm = [0, -kp, -kv])."""
-    m = hand.mj_model
-    kp = -m.actuator_biasprm[hand.actuator_ids, 1]
-    kv = -m.actuator_biasprm[hand.actuator_ids, 2]
-    if np.any(kp <= 0):
-        bad = [hand.joint_names[i] for i in np.flatnonzero(kp <= 0)]
-        raise ValueError(
-            f"actuators of joints {bad} are not position actuators (biasprm[1] = -kp < 0 expected)"
-        )
-    return np.asarray(kp), np.asarray(kv)
-
-
 @jax.custom_vjp
 def _finite_cotangent(tree):
     """Identity; in reverse mode, non-finite cotangents become zero."""
@@ -325,9 +276,3 @@ def _finite_cotangent_bwd(_, cotangent):
 
 
 _finite_cotangent.defvjp(_finite_cotangent_fwd, _finite_cotangent_bwd)
-
-
-def _smooth_fraction(x: jax.Array) -> jax.Array:
-    """0 -> 1 over x in [0, 1] with zero end velocities (a symmetric LSPB at the minimum accel)."""
-    x = jnp.clip(x, 0.0, 1.0)
-    return jnp.where(x < 0.5, 2.0 * x * x, 1.0 - 2.0 * jnp.square(1.0 - x))

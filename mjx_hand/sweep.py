@@ -226,6 +226,7 @@ def sweep(
     resume: bool = True,
     devices=None,
     progress: bool = True,
+    backend: str | None = None,
 ) -> SweepResult:
     """Evaluate ``num`` settings over ``axes`` (see the module doc).
 
@@ -247,6 +248,9 @@ def sweep(
       resume: continue an interrupted sweep at ``out``; False refuses an existing file.
       devices: devices to shard each chunk over (default all visible).
       progress: show a progress bar (tqdm, on stderr).
+      backend: ``"mjx"``, ``"mujoco"`` or ``"auto"``: run the objective on
+        this backend (:meth:`Objective.with_backend`); None keeps the
+        objective's own.
 
     Raises:
       ValueError: bad axes (the message names the axis, index and bound), a
@@ -255,6 +259,8 @@ def sweep(
       FileExistsError: ``out`` exists and ``resume`` is False.
     """
     axes = tuple(axes)
+    if backend is not None:
+        objective = objective.with_backend(backend)
     if durations is None or accels is None:
         raise ValueError("durations= (n-1,) and accels= (n, J), the base setting, are required")
     base_durations = np.asarray(durations, np.float32)

@@ -134,6 +134,12 @@ def tune(
         by a different configuration.
       FileExistsError: ``checkpoint`` exists and ``resume`` is False.
     """
+    if getattr(objective, "backend", "mjx") == "mujoco":
+        raise ValueError(
+            "tune needs gradients, and the objective's backend is 'mujoco' (C MuJoCo has no "
+            "derivatives through the rollout): use an Objective with backend='mjx' or 'auto' "
+            "(tune always differentiates the MJX rollout, Objective.evaluate)"
+        )
     durations = np.asarray(durations, np.float32)
     accels = np.asarray(accels, np.float32)
     if durations.ndim != 2:
@@ -190,7 +196,8 @@ def tune(
     config = json.loads(
         json.dumps(
             {
-                "objective": objective.fingerprint(),
+                # The forward backend does not matter here: tune always runs MJX.
+                "objective": {k: v for k, v in objective.fingerprint().items() if k != "backend"},
                 "durations_sha256": array_digest(durations),
                 "accels_sha256": array_digest(accels),
                 "points_sha256": array_digest(points),

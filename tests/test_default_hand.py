@@ -1,7 +1,9 @@
 """The embedded three-finger hand: model, grasp and hold, MJX vs CPU MuJoCo, IK.
 
-One module-scoped rollout of a closing plan followed by a palm lift serves
-the physics tests (MJX compiles slowly on a CPU).
+One module-scoped batch of 64 closing plans followed by a palm lift (element
+0 the nominal grasp, the others other closing depths and blend
+accelerations) serves the physics tests: MJX compiles slowly on a CPU, and
+the batch costs no more to compile than one plan.
 """
 
 import jax
@@ -11,7 +13,7 @@ import pytest
 
 import lspb_jax
 import mjx_hand
-from mjx_hand.rollout import _smooth_fraction
+from mjx_hand.control import smooth_fraction
 
 pytestmark = pytest.mark.timeout(1200)
 
@@ -26,22 +28,31 @@ def hand():
     return mjx_hand.Hand.load()
 
 
+ROLLOUT = dict(
+    ctrl_dt=CTRL_DT,
+    stride=STRIDE,
+    horizon=HORIZON,
+    lift_height=LIFT,
+    lift_start=LIFT_START,
+    lift_duration=LIFT_TIME,
+)
+
+
+def closing_settings():
+    """(64,) closing depth (a factor on CLOSED) and blend acceleration [rad/s^2]; element 0
+    is the nominal grasp (1.0, 8.0)."""
+    depth, accel = np.meshgrid([1.0, 0.4, 0.8, 1.15], np.geomspace(8.0, 48.0, 16), indexing="ij")
+    return depth.reshape(-1).astype(np.float32), accel.reshape(-1).astype(np.float32)
+
+
 @pytest.fixture(scope="module")
 def grasp(hand):
+    depth, accel = closing_settings()
+    points = np.stack([np.zeros((64, 12), np.float32), depth[:, None] * CLOSED], axis=1)
     planned = lspb_jax.plan(
-        np.stack([np.zeros(12, np.float32), CLOSED])[None], np.array([[0.6]], np.float32), 8.0
+        points, np.full((64, 1), 0.6, np.float32), np.broadcast_to(accel[:, None, None], (64, 2, 12))
     )
-    out = mjx_hand.rollout(
-        hand,
-        planned,
-        ctrl_dt=CTRL_DT,
-        stride=STRIDE,
-        horizon=HORIZON,
-        lift_height=LIFT,
-        lift_start=LIFT_START,
-        lift_duration=LIFT_TIME,
-    )
-    return planned, out
+    return planned, mjx_hand.rollout(hand, planned, **ROLLOUT)
 
 
 def test_model_structure(hand):
@@ -99,7 +110,7 @@ def test_variants_load(hand):
 
 def test_closing_plan_grasps_and_holds(hand, grasp):
     planned, out = grasp
-    assert not np.any(out.diverged)
+    assert not out.diverged[0]
     time = np.asarray(out.time)
     closed = np.argmin(np.abs(time - 0.9))  # after the close, before the lift
     force = np.asarray(out.contact_force[0])
@@ -129,7 +140,7 @@ def test_rollout_matches_cpu_mujoco(hand, grasp):
     q, objects = [], []
     for k in range(ticks):
         d.ctrl[hand.actuator_ids] = np.asarray(reference.q[k])
-        lift = LIFT * float(_smooth_fraction((k * CTRL_DT - LIFT_START) / LIFT_TIME))
+        lift = LIFT * float(smooth_fraction((k * CTRL_DT - LIFT_START) / LIFT_TIME))
         d.mocap_pos[:] = mocap0
         d.mocap_pos[hand.palm_mocap_id, 2] += lift
         for _ in range(substeps):
@@ -172,3 +183,64 @@ def test_default_task_puts_fingertips_on_the_object(hand):
     )
     # Reached within 2 mm (the outer fingers' abduction limit stops them short).
     assert np.all(task.residual < 2e-3), task.residual
+
+
+# ---------------------------------------------------------------- the "mujoco" backend
+
+
+@pytest.fixture(scope="module")
+def grasp_on_cpu(hand, grasp):
+    planned, _ = grasp
+    return mjx_hand.cpu_rollout(hand, planned, **ROLLOUT)
+
+
+def outcomes(out):
+    """(contact, held) per element: a fingertip presses (> 0.1 N) once closed, before the
+    lift; the object rose with the palm (by more than half the lift)."""
+    time = np.asarray(out.time)
+    closed = np.argmin(np.abs(time - LIFT_START))
+    contact = np.any(np.asarray(out.contact_force)[:, closed] > 0.1, axis=-1)
+    z = np.asarray(out.object_pos)[..., 2]
+    held = z[:, -1] - z[:, closed] > 0.5 * LIFT
+    return contact, held
+
+
+def closed_targets(hand):
+    """(F, 3) fingertip positions of the nominal closed pose (C MuJoCo kinematics)."""
+    m, d = hand.mj_model, mujoco.MjData(hand.mj_model)
+    d.qpos[:] = np.asarray(hand.full_qpos(CLOSED))
+    mujoco.mj_kinematics(m, d)
+    return d.site_xpos[hand.fingertip_site_ids].astype(np.float32)
+
+
+def test_cpu_backend_agrees_with_mjx_on_64_closings(hand, grasp, grasp_on_cpu):
+    """C MuJoCo threads against MJX on the same 64 plans: the same outcome for every
+    setting, the joints before contact within 1e-5 rad (1e-3 after), the grasp cost
+    within 1e-3 relative. Measured on a 2-core CPU (jax 0.10.2, MuJoCo/MJX 4.1.0):
+    6.4e-8 rad before contact, 1.4e-4 rad after; cost median 1e-6, max 1.5e-4; object
+    position 2.5e-5 m; fingertip forces 0.07 N (of about 7 N)."""
+    planned, mjx_out = grasp
+    cpu = grasp_on_cpu
+    assert not np.any(mjx_out.diverged) and not np.any(cpu.diverged)
+    np.testing.assert_allclose(cpu.time, mjx_out.time, rtol=1e-6)
+    np.testing.assert_array_equal(cpu.q_ref, np.asarray(mjx_out.q_ref, np.float64))
+    contact_mjx, held_mjx = outcomes(mjx_out)
+    contact_cpu, held_cpu = outcomes(cpu)
+    # The settings span both outcomes, and the backends agree on every one.
+    assert 0 < contact_mjx.sum() < 64 and 0 < held_mjx.sum() < 64, (contact_mjx, held_mjx)
+    np.testing.assert_array_equal(contact_cpu, contact_mjx)
+    np.testing.assert_array_equal(held_cpu, held_mjx)
+    # Before the first fingertip touches (in either), the joints agree to 1e-3 rad.
+    touching = (np.asarray(mjx_out.contact_force).max(-1) > 0) | (cpu.contact_force.max(-1) > 0)
+    first = np.where(touching.any(-1), touching.argmax(-1), touching.shape[1])
+    before = np.arange(touching.shape[1])[None] < first[:, None]
+    assert before.sum() > 64 * 3
+    error = np.abs(cpu.q - np.asarray(mjx_out.q)).max(-1)
+    assert error[before].max() < 1e-5 and error.max() < 1e-3, (error[before].max(), error.max())
+    np.testing.assert_allclose(cpu.object_pos, mjx_out.object_pos, atol=2e-4)  # [m]
+    np.testing.assert_allclose(cpu.contact_force, mjx_out.contact_force, atol=0.5)  # [N]
+    targets = np.broadcast_to(closed_targets(hand), (64, hand.num_fingertips, 3))
+    cost_mjx = np.asarray(mjx_hand.grasp_cost(planned, mjx_out, targets).total)
+    cpu32 = cpu._replace(**{f: np.asarray(getattr(cpu, f), np.float32) for f in cpu._fields[:-1]})
+    cost_cpu = np.asarray(mjx_hand.grasp_cost(planned, cpu32, targets).total)
+    np.testing.assert_allclose(cost_cpu, cost_mjx, rtol=1e-3)

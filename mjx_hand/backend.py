@@ -1,0 +1,34 @@
+"""Which simulator runs forward evaluations: MJX (``"mjx"``) or C MuJoCo threads (``"mujoco"``).
+
+Gradients always need MJX. A forward evaluation (a sweep, random search,
+CEM) does not, and on a CPU C MuJoCo's ``mujoco.rollout`` is several times
+faster than MJX and compiles nothing (BENCHMARKS.md). ``"auto"`` picks MJX
+when JAX sees a GPU and C MuJoCo otherwise.
+"""
+
+from __future__ import annotations
+
+import functools
+
+BACKENDS = ("mjx", "mujoco")
+
+
+@functools.cache
+def default_backend() -> str:
+    """``"mjx"`` when JAX's default backend is a GPU, else ``"mujoco"``."""
+    import jax
+
+    return "mjx" if jax.default_backend() in ("gpu", "cuda", "rocm") else "mujoco"
+
+
+def resolve_backend(backend: str) -> str:
+    """``backend``, with ``"auto"`` replaced by :func:`default_backend`.
+
+    Raises:
+      ValueError: an unknown name.
+    """
+    if backend == "auto":
+        return default_backend()
+    if backend not in BACKENDS:
+        raise ValueError(f"backend = {backend!r}; expected 'auto' or one of {list(BACKENDS)}")
+    return backend

@@ -1,0 +1,145 @@
+"""The control law every rollout of a plan runs, whatever simulates it.
+
+One place for what :func:`mjx_hand.rollout` (MJX), :func:`mjx_hand.cpu_rollout`
+(C MuJoCo threads) and ``experiments/render_grasp.py`` (a CPU replay) share:
+
+- every control tick (period ``ctrl_dt``, ``substeps`` physics steps) the
+  position actuators get the plan's reference ``q_ref`` at the tick's start,
+  plus ``(kv / kp) qd_ref`` with velocity feed-forward;
+- the palm (a mocap body) rises by ``lift_height`` over ``lift_duration``
+  from ``lift_start``, with the smooth profile :func:`smooth_fraction`;
+- the schedule (:class:`Config`): how many ticks, which are recorded.
+
+The functions take NumPy or JAX arrays alike.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from mjx_hand.model import Hand
+
+
+class Config(NamedTuple):
+    """Static rollout options (hashable)."""
+
+    ctrl_dt: float
+    substeps: int
+    num_ticks: int
+    stride: int
+    velocity_feedforward: bool
+    lift_start: float
+    lift_height: float
+    lift_duration: float
+    remat: bool
+    max_speed: float
+    differentiable: bool
+
+    @property
+    def num_frames(self) -> int:
+        return self.num_ticks // self.stride
+
+    def frame_times(self) -> np.ndarray:
+        """(K,) time of each recorded frame [s]: the end of its last tick."""
+        return (np.arange(self.num_frames) + 1) * self.stride * self.ctrl_dt
+
+
+def substeps_for(hand: Hand, ctrl_dt: float, what: str = "ctrl_dt") -> int:
+    """Physics steps per control tick; a ValueError unless ``ctrl_dt`` is a multiple of the timestep."""
+    substeps = int(round(ctrl_dt / hand.timestep))
+    if substeps < 1 or abs(substeps * hand.timestep - ctrl_dt) > 1e-9:
+        raise ValueError(
+            f"{what} = {ctrl_dt} must be a positive multiple of the timestep {hand.timestep}"
+        )
+    return substeps
+
+
+def make_config(
+    hand: Hand,
+    plan_end: float | None,
+    *,
+    ctrl_dt: float,
+    horizon: float | None,
+    stride: int,
+    velocity_feedforward: bool,
+    lift_height: float,
+    lift_start: float | None,
+    lift_duration: float,
+    remat: bool | None,
+    differentiable: bool,
+    max_speed: float,
+) -> Config:
+    """The schedule of a rollout (see :func:`mjx_hand.rollout` for the arguments).
+
+    ``plan_end`` is the longest plan's duration [s], or None when it is traced
+    (then ``horizon``, and ``lift_start`` when lifting, must be given).
+    """
+    substeps = substeps_for(hand, ctrl_dt)
+    if lift_height and hand.palm_mocap_id is None:
+        raise ValueError("lift_height needs a hand whose palm is a mocap body")
+    if plan_end is None and (horizon is None or (lift_height and lift_start is None)):
+        raise ValueError(
+            "rollout inside jit/grad needs a static horizon (and lift_start when lifting): "
+            "pass horizon=... [s]"
+        )
+    if lift_start is None:
+        lift_start = horizon if plan_end is None else plan_end
+    if horizon is None:
+        horizon = lift_start + (lift_duration + 0.2 if lift_height else 0.1)
+    num_ticks = int(np.ceil(horizon / ctrl_dt / stride)) * stride
+    return Config(
+        ctrl_dt=float(ctrl_dt),
+        substeps=substeps,
+        num_ticks=num_ticks,
+        stride=int(stride),
+        velocity_feedforward=bool(velocity_feedforward),
+        lift_start=float(lift_start),
+        lift_height=float(lift_height),
+        lift_duration=float(lift_duration),
+        remat=bool(differentiable if remat is None else remat),
+        max_speed=float(max_speed),
+        differentiable=bool(differentiable),
+    )
+
+
+def position_gains(hand: Hand) -> tuple[np.ndarray, np.ndarray]:
+    """(kp, kv) of each actuated joint's position actuator (biasprm = [0, -kp, -kv])."""
+    m = hand.mj_model
+    kp = -m.actuator_biasprm[hand.actuator_ids, 1]
+    kv = -m.actuator_biasprm[hand.actuator_ids, 2]
+    if np.any(kp <= 0):
+        bad = [hand.joint_names[i] for i in np.flatnonzero(kp <= 0)]
+        raise ValueError(
+            f"actuators of joints {bad} are not position actuators (biasprm[1] = -kp < 0 expected)"
+        )
+    return np.asarray(kp), np.asarray(kv)
+
+
+def actuator_target(q_ref, qd_ref, gains, velocity_feedforward: bool):
+    """What each position actuator is sent: ``q_ref`` (+ ``(kv / kp) qd_ref``)."""
+    if not velocity_feedforward:
+        return q_ref
+    kp, kv = gains
+    return q_ref + kv / kp * qd_ref
+
+
+def smooth_fraction(x):
+    """0 -> 1 over x in [0, 1] with zero end velocities (a symmetric LSPB at the minimum accel)."""
+    xp = _namespace(x)
+    x = xp.clip(x, 0.0, 1.0)
+    return xp.where(x < 0.5, 2.0 * x * x, 1.0 - 2.0 * xp.square(1.0 - x))
+
+
+def lift(time, config: Config):
+    """The palm's rise [m] at ``time`` [s]."""
+    return config.lift_height * smooth_fraction((time - config.lift_start) / config.lift_duration)
+
+
+def _namespace(x):
+    if isinstance(x, (np.ndarray, np.generic, float, int)):
+        return np
+    import jax.numpy as jnp
+
+    return jnp

@@ -1,0 +1,378 @@
+"""Forward rollouts on C MuJoCo threads: the ``"mujoco"`` backend.
+
+The same control law as :func:`mjx_hand.rollout` (:mod:`mjx_hand.control`),
+on the CPU model, with no compile and no gradient:
+
+- the reference at every control tick comes from one batched
+  :func:`lspb_jax.evaluate` over the ticks' start times;
+- the actuator targets (with velocity feed-forward where it is on) and the
+  palm's lift (a mocap trajectory) become open-loop controls, held over each
+  tick's substeps;
+- :func:`mujoco.rollout.rollout` runs the physics, every batch element on a
+  thread pool, and returns each step's state and sensors.
+
+It records what :class:`~mjx_hand.Rollout` holds, at the same frames and in
+the same sense as the MJX rollout: joints and the object's pose after the
+frame's last physics step; fingertip sites, the palm, the fingertip-object
+normal forces and the actuator forces as computed inside that step (from
+sensors added to a copy of the hand's spec: ``framepos``, ``actuatorfrc``
+and one ``contact`` sensor per fingertip body and the object).
+
+Divergence: an element whose state turns non-finite, whose speed exceeds
+``max_speed``, or that MuJoCo resets after an instability (its time jumps
+back), is flagged from that tick on and its recorded frames hold the last
+good tick, as in the MJX rollout.
+
+Dimensions: ``B`` batch, ``K`` recorded frames, ``J`` actuated joints, ``F``
+fingertips.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from typing import NamedTuple
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+import lspb_jax
+from mjx_hand import control
+from mjx_hand.model import Hand
+from mjx_hand.rollout import Rollout
+
+CONTACT_SLOTS = 4
+"""Contacts per fingertip that the force sensor sums (the strongest ones)."""
+_REDUCE_MAXFORCE = 2  # a contact sensor's reduce="maxforce" (none 0, mindist 1, netforce 3)
+
+
+class _Recorder(NamedTuple):
+    """The hand's CPU model with recording sensors, and where they sit in ``sensordata``."""
+
+    model: mujoco.MjModel
+    fingertips: slice
+    palm: slice
+    actuator_force: slice
+    contacts: slice
+
+
+def threads() -> int:
+    """Threads the ``"mujoco"`` backend runs on: the CPUs this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def cpu_rollout(
+    hand: Hand,
+    plan: lspb_jax.Plan,
+    *,
+    ctrl_dt: float = 0.01,
+    horizon: float | None = None,
+    stride: int = 1,
+    velocity_feedforward: bool = False,
+    lift_height: float = 0.0,
+    lift_start: float | None = None,
+    lift_duration: float = 0.5,
+    max_speed: float = 100.0,
+    qpos=None,
+    chunk_size: int | None = None,
+    num_threads: int | None = None,
+) -> Rollout:
+    """Roll out a batch of plans on C MuJoCo (arguments as :func:`mjx_hand.rollout`).
+
+    Args:
+      chunk_size: elements per call of ``mujoco.rollout`` (default: what
+        256 MiB of recorded steps holds).
+      num_threads: threads (default :func:`threads`).
+
+    Returns:
+      :class:`~mjx_hand.Rollout` of NumPy float64 arrays.
+
+    Raises:
+      ValueError: as :func:`mjx_hand.rollout`, and for a hand without its spec
+        (made by ``Hand.from_model`` without ``spec=``).
+    """
+    if plan.num_joints != hand.num_joints:
+        raise ValueError(
+            f"the plan drives {plan.num_joints} joints but the hand has {hand.num_joints} actuated joints "
+            f"({', '.join(hand.joint_names)})"
+        )
+    durations = np.asarray(plan.duration)
+    config = control.make_config(
+        hand,
+        float(np.max(durations)),
+        ctrl_dt=ctrl_dt,
+        horizon=horizon,
+        stride=stride,
+        velocity_feedforward=velocity_feedforward,
+        lift_height=lift_height,
+        lift_start=lift_start,
+        lift_duration=lift_duration,
+        remat=False,
+        differentiable=False,
+        max_speed=max_speed,
+    )
+    recorder = _recorder(hand)
+    m = recorder.model
+    batch = plan.batch_shape
+    flat = lspb_jax.Plan(*(np.asarray(x).reshape(-1, *x.shape[len(batch) :]) for x in plan))
+    count = flat.points.shape[0]
+
+    # The reference at every tick's start, for the whole batch at once.
+    dtype = flat.points.dtype
+    ticks = np.arange(config.num_ticks, dtype=dtype) * dtype.type(config.ctrl_dt)
+    sample = lspb_jax.evaluate(plan_like(flat), ticks)
+    q_ref = np.asarray(sample.q, np.float64)  # (B, ticks, J)
+    target = control.actuator_target(
+        q_ref,
+        np.asarray(sample.qd, np.float64),
+        tuple(np.asarray(g, np.float64) for g in control.position_gains(hand)),
+        config.velocity_feedforward,
+    )
+
+    # Open-loop controls per tick: ctrl (nu) then the mocap positions (3 nmocap).
+    spec = int(mujoco.mjtState.mjSTATE_CTRL)
+    mocap0 = m.body_pos[m.body_mocapid >= 0][np.argsort(m.body_mocapid[m.body_mocapid >= 0])]
+    if m.nmocap:
+        spec |= int(mujoco.mjtState.mjSTATE_MOCAP_POS)
+    controls = np.zeros((count, config.num_ticks, m.nu + 3 * m.nmocap))
+    controls[..., hand.actuator_ids] = target
+    if m.nmocap:
+        mocap = np.broadcast_to(mocap0, (config.num_ticks, m.nmocap, 3)).copy()
+        if hand.palm_mocap_id is not None and config.lift_height:
+            mocap[:, hand.palm_mocap_id, 2] += control.lift(ticks.astype(np.float64), config)
+        controls[..., m.nu :] = mocap.reshape(config.num_ticks, -1)
+
+    initial = _initial_states(hand, m, flat.points[:, 0], qpos)
+    num_threads = threads() if num_threads is None else int(num_threads)
+    nstep = config.num_ticks * config.substeps
+    if chunk_size is None:
+        chunk_size = max(num_threads, int(2**28 // (8 * nstep * cpu_values_per_step(hand))))
+    records = _Records.empty(hand, config, count)
+    datas = [mujoco.MjData(m) for _ in range(num_threads)]
+    with mujoco.rollout.Rollout(nthread=num_threads) as pool:
+        for begin in range(0, count, chunk_size):
+            end = min(begin + chunk_size, count)
+            steps = np.repeat(controls[begin:end], config.substeps, axis=1)
+            state, sensors = pool.rollout(
+                [m] * (end - begin),
+                datas,
+                initial[begin:end],
+                steps,
+                control_spec=spec,
+                initial_warmstart=np.zeros((end - begin, m.nv)),
+            )
+            records.fill(
+                slice(begin, end),
+                hand,
+                recorder,
+                config,
+                initial[begin:end],
+                flat.points[begin:end, 0],
+                state,
+                sensors,
+                q_ref[begin:end],
+            )
+    out = records.as_rollout(config)
+    return Rollout(
+        out.time, *(x.reshape(*batch, *x.shape[1:]) for x in out[1:])
+    )
+
+
+def cpu_values_per_step(hand: Hand) -> int:
+    """Float64 values one element keeps per physics step: state, sensors and controls."""
+    m = _recorder(hand).model
+    state = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    return int(state + m.nsensordata + m.nu + 3 * m.nmocap)
+
+
+def plan_like(plan: lspb_jax.Plan) -> lspb_jax.Plan:
+    """The plan as JAX arrays (evaluate's input)."""
+    import jax.numpy as jnp
+
+    return lspb_jax.Plan(*(jnp.asarray(x) for x in plan))
+
+
+class _Records:
+    """Recorded frames of a batch, filled chunk by chunk."""
+
+    def __init__(self, arrays: dict, diverged: np.ndarray):
+        self.arrays = arrays
+        self.diverged = diverged
+
+    @classmethod
+    def empty(cls, hand: Hand, config: control.Config, count: int) -> _Records:
+        K, J, F = config.num_frames, hand.num_joints, hand.num_fingertips
+        shapes = {
+            "q": (J,),
+            "qd": (J,),
+            "q_ref": (J,),
+            "fingertips": (F, 3),
+            "object_pos": (3,),
+            "object_quat": (4,),
+            "palm_pos": (3,),
+            "contact_force": (F,),
+            "tracking_error": (),
+            "effort": (),
+        }
+        arrays = {name: np.zeros((count, K, *shape)) for name, shape in shapes.items()}
+        return cls(arrays, np.zeros(count, bool))
+
+    def fill(self, rows, hand, recorder, config, initial, first_points, state, sensors, q_ref):
+        """Record one chunk: ``state`` (b, steps, nstate), ``sensors`` (b, steps, nsensordata),
+        from ``initial`` (b, nstate) states at the plans' ``first_points`` (b, J)."""
+        m = recorder.model
+        size = functools.partial(mujoco.mj_stateSize, m)
+        qpos_at = size(mujoco.mjtState.mjSTATE_TIME)
+        qvel_at = qpos_at + m.nq
+        qpos = state[..., qpos_at:qvel_at]
+        qvel = state[..., qvel_at : qvel_at + m.nv]
+
+        # A tick is bad when its last step's state is non-finite or too fast, or
+        # when the time went back (MuJoCo reset the data after an instability).
+        ends = (np.arange(config.num_ticks) + 1) * config.substeps - 1
+        expected = (ends + 1) * m.opt.timestep
+        finite = np.all(np.isfinite(qpos[:, ends]), -1) & np.all(np.isfinite(qvel[:, ends]), -1)
+        fast = np.max(np.abs(np.nan_to_num(qvel[:, ends], nan=np.inf)), axis=-1) > config.max_speed
+        reset = np.abs(state[:, ends, 0] - expected) > 0.5 * m.opt.timestep
+        bad = ~finite | fast | reset  # (b, ticks)
+        first_bad = np.where(bad.any(-1), bad.argmax(-1), config.num_ticks)
+        self.diverged[rows] = bad.any(-1)
+
+        # Each frame's last tick, or the last good tick before the first bad one.
+        frame_ticks = (np.arange(config.num_frames) + 1) * config.stride - 1  # (K,)
+        good_tick = np.minimum(frame_ticks[None, :], first_bad[:, None] - 1)  # (b, K), -1: none
+        step = np.maximum(good_tick, 0) * config.substeps + config.substeps - 1
+        take = lambda x: np.take_along_axis(x, step[..., None], axis=1)  # noqa: E731
+        frame_qpos, frame_qvel, frame_sensors = take(qpos), take(qvel), take(sensors)
+        if np.any(good_tick < 0):  # bad from the first tick: the initial state's record
+            frame_qpos, frame_qvel, frame_sensors = _initial_records(
+                m, hand, initial, first_points, good_tick < 0, (frame_qpos, frame_qvel, frame_sensors)
+            )
+
+        a = self.arrays
+        a["q"][rows] = frame_qpos[..., hand.qpos_ids]
+        a["qd"][rows] = frame_qvel[..., hand.dof_ids]
+        a["q_ref"][rows] = q_ref[:, frame_ticks]
+        F = hand.num_fingertips
+        a["fingertips"][rows] = frame_sensors[..., recorder.fingertips].reshape(*step.shape, F, 3)
+        a["palm_pos"][rows] = frame_sensors[..., recorder.palm]
+        if hand.object_qpos_address is not None:
+            o = hand.object_qpos_address
+            a["object_pos"][rows] = frame_qpos[..., o : o + 3]
+            a["object_quat"][rows] = frame_qpos[..., o + 3 : o + 7]
+        else:
+            a["object_quat"][rows, ..., 0] = 1.0
+        contacts = frame_sensors[..., recorder.contacts].reshape(*step.shape, F, CONTACT_SLOTS, 4)
+        a["contact_force"][rows] = contacts[..., 1].sum(-1)  # (found, normal, t1, t2) per slot
+        a["tracking_error"][rows] = np.max(np.abs(a["q"][rows] - a["q_ref"][rows]), axis=-1)
+        a["effort"][rows] = np.sum(np.square(frame_sensors[..., recorder.actuator_force]), axis=-1)
+
+    def as_rollout(self, config: control.Config) -> Rollout:
+        a = self.arrays
+        return Rollout(
+            config.frame_times(),
+            a["q"],
+            a["qd"],
+            a["q_ref"],
+            a["fingertips"],
+            a["object_pos"],
+            a["object_quat"],
+            a["palm_pos"],
+            a["contact_force"],
+            a["tracking_error"],
+            a["effort"],
+            self.diverged.copy(),
+        )
+
+
+def _initial_states(hand: Hand, m: mujoco.MjModel, first_points, qpos) -> np.ndarray:
+    """(B, nstate) full physics states: the plan's first point, at rest (as the MJX rollout)."""
+    base = np.asarray(hand.qpos0 if qpos is None else qpos, np.float64)
+    full = np.asarray(hand.full_qpos(np.asarray(first_points), base), np.float64)  # (B, nq)
+    d = mujoco.MjData(m)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    template = np.zeros(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, template, spec)
+    states = np.broadcast_to(template, (len(full), len(template))).copy()
+    at = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)
+    states[:, at : at + m.nq] = full
+    return states
+
+
+def _initial_records(m, hand, initial, first_points, none_good, frames):
+    """Frames of elements bad from their first tick: the initial state's forward pass
+    (qpos at the plan's first point, at rest, actuators at that point), as in MJX."""
+    d = mujoco.MjData(m)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    frame_qpos, frame_qvel, frame_sensors = (x.copy() for x in frames)
+    for b in np.flatnonzero(none_good.any(-1)):
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_setState(m, d, initial[b], spec)
+        d.ctrl[hand.actuator_ids] = first_points[b]
+        mujoco.mj_forward(m, d)
+        mask = none_good[b]
+        frame_qpos[b, mask] = d.qpos
+        frame_qvel[b, mask] = d.qvel
+        frame_sensors[b, mask] = d.sensordata
+    return frame_qpos, frame_qvel, frame_sensors
+
+
+@functools.lru_cache(maxsize=8)
+def _recorder(hand: Hand) -> _Recorder:
+    """The hand's model with the sensors the recording reads (physics unchanged)."""
+    if hand.spec is None:
+        raise ValueError(
+            "the 'mujoco' backend adds recording sensors to the hand's MjSpec, and this hand "
+            "has none (made by Hand.from_model without spec=): load it with Hand.load(...)"
+        )
+    spec = hand.spec.copy()
+    m0 = hand.mj_model
+    name = lambda kind, i: mujoco.mj_id2name(m0, kind, i)  # noqa: E731
+    start = m0.nsensordata
+    for s in hand.fingertip_site_ids:
+        spec.add_sensor(
+            type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
+            objtype=mujoco.mjtObj.mjOBJ_SITE,
+            objname=name(mujoco.mjtObj.mjOBJ_SITE, int(s)),
+        )
+    spec.add_sensor(
+        type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
+        objtype=mujoco.mjtObj.mjOBJ_XBODY,
+        objname=name(mujoco.mjtObj.mjOBJ_BODY, hand.palm_body_id),
+    )
+    for a in range(m0.nu):
+        spec.add_sensor(
+            type=mujoco.mjtSensor.mjSENS_ACTUATORFRC,
+            objtype=mujoco.mjtObj.mjOBJ_ACTUATOR,
+            objname=name(mujoco.mjtObj.mjOBJ_ACTUATOR, a),
+        )
+    for b in hand.fingertip_body_ids:
+        sensor = spec.add_sensor(
+            type=mujoco.mjtSensor.mjSENS_CONTACT,
+            objtype=mujoco.mjtObj.mjOBJ_BODY,
+            objname=name(mujoco.mjtObj.mjOBJ_BODY, int(b)),
+        )
+        if hand.object_body_id is not None:
+            sensor.reftype = mujoco.mjtObj.mjOBJ_BODY
+            sensor.refname = name(mujoco.mjtObj.mjOBJ_BODY, hand.object_body_id)
+        # data = found | force (bits of mjtConDataField), the strongest CONTACT_SLOTS contacts.
+        sensor.intprm[0] = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (
+            1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE)
+        )
+        sensor.intprm[1] = _REDUCE_MAXFORCE
+        sensor.intprm[2] = CONTACT_SLOTS
+    m = spec.compile()
+    F, nu = hand.num_fingertips, m0.nu
+    fingertips = slice(start, start + 3 * F)
+    palm = slice(fingertips.stop, fingertips.stop + 3)
+    actuator_force = slice(palm.stop, palm.stop + nu)
+    contacts = slice(actuator_force.stop, actuator_force.stop + 4 * CONTACT_SLOTS * F)
+    if contacts.stop != m.nsensordata:
+        raise RuntimeError(
+            f"recording sensors take {m.nsensordata - start} values, expected {contacts.stop - start}"
+        )
+    return _Recorder(m, fingertips, palm, actuator_force, contacts)
