@@ -11,9 +11,9 @@ threads for forward runs: :func:`cpu_rollout`), a grasp cost, batch sweeps
 from mjx_hand import _xla  # noqa: F401
 from mjx_hand.backend import BACKENDS, default_backend
 from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
+from mjx_hand.cpu_rollout import cpu_rollout
 from mjx_hand.ik import IKResult, fingertip_positions, solve_ik
 from mjx_hand.model import DEFAULT_MODEL, Hand
-from mjx_hand.cpu_rollout import cpu_rollout
 from mjx_hand.objective import Evaluation, Objective
 from mjx_hand.rollout import Rollout, rollout
 from mjx_hand.sweep import Axis, SweepResult, sweep

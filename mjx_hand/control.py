@@ -46,6 +46,12 @@ class Config(NamedTuple):
         return (np.arange(self.num_frames) + 1) * self.stride * self.ctrl_dt
 
 
+def tick_times(config: Config, dtype) -> np.ndarray:
+    """(ticks,) each control tick's start [s], in ``dtype`` (as the MJX rollout computes them)."""
+    dtype = np.dtype(dtype)
+    return np.arange(config.num_ticks, dtype=dtype) * dtype.type(config.ctrl_dt)
+
+
 def substeps_for(hand: Hand, ctrl_dt: float, what: str = "ctrl_dt") -> int:
     """Physics steps per control tick; a ValueError unless ``ctrl_dt`` is a multiple of the timestep."""
     substeps = int(round(ctrl_dt / hand.timestep))

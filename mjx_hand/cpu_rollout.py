@@ -80,6 +80,7 @@ def cpu_rollout(
     qpos=None,
     chunk_size: int | None = None,
     num_threads: int | None = None,
+    reference=None,
 ) -> Rollout:
     """Roll out a batch of plans on C MuJoCo (arguments as :func:`mjx_hand.rollout`).
 
@@ -87,6 +88,9 @@ def cpu_rollout(
       chunk_size: elements per call of ``mujoco.rollout`` (default: what
         256 MiB of recorded steps holds).
       num_threads: threads (default :func:`threads`).
+      reference: optional ``(q, qd)``, each ``(..., ticks, J)``: the plan
+        evaluated at every tick's start (:func:`mjx_hand.control.tick_times`),
+        when the caller has it already (default: computed here).
 
     Returns:
       :class:`~mjx_hand.Rollout` of NumPy float64 arrays.
@@ -120,33 +124,9 @@ def cpu_rollout(
     batch = plan.batch_shape
     flat = lspb_jax.Plan(*(np.asarray(x).reshape(-1, *x.shape[len(batch) :]) for x in plan))
     count = flat.points.shape[0]
-
-    # The reference at every tick's start, for the whole batch at once.
-    dtype = flat.points.dtype
-    ticks = np.arange(config.num_ticks, dtype=dtype) * dtype.type(config.ctrl_dt)
-    sample = lspb_jax.evaluate(plan_like(flat), ticks)
-    q_ref = np.asarray(sample.q, np.float64)  # (B, ticks, J)
-    target = control.actuator_target(
-        q_ref,
-        np.asarray(sample.qd, np.float64),
-        tuple(np.asarray(g, np.float64) for g in control.position_gains(hand)),
-        config.velocity_feedforward,
-    )
-
-    # Open-loop controls per tick: ctrl (nu) then the mocap positions (3 nmocap).
-    spec = int(mujoco.mjtState.mjSTATE_CTRL)
-    mocap0 = m.body_pos[m.body_mocapid >= 0][np.argsort(m.body_mocapid[m.body_mocapid >= 0])]
-    if m.nmocap:
-        spec |= int(mujoco.mjtState.mjSTATE_MOCAP_POS)
-    controls = np.zeros((count, config.num_ticks, m.nu + 3 * m.nmocap))
-    controls[..., hand.actuator_ids] = target
-    if m.nmocap:
-        mocap = np.broadcast_to(mocap0, (config.num_ticks, m.nmocap, 3)).copy()
-        if hand.palm_mocap_id is not None and config.lift_height:
-            mocap[:, hand.palm_mocap_id, 2] += control.lift(ticks.astype(np.float64), config)
-        controls[..., m.nu :] = mocap.reshape(config.num_ticks, -1)
-
-    initial = _initial_states(hand, m, flat.points[:, 0], qpos)
+    if reference is not None:
+        reference = tuple(np.asarray(x).reshape(count, config.num_ticks, -1) for x in reference)
+    initial, controls, spec, q_ref = open_loop_inputs(hand, flat, config, qpos, reference)
     num_threads = threads() if num_threads is None else int(num_threads)
     nstep = config.num_ticks * config.substeps
     if chunk_size is None:
@@ -177,9 +157,55 @@ def cpu_rollout(
                 q_ref[begin:end],
             )
     out = records.as_rollout(config)
-    return Rollout(
-        out.time, *(x.reshape(*batch, *x.shape[1:]) for x in out[1:])
+    return Rollout(out.time, *(x.reshape(*batch, *x.shape[1:]) for x in out[1:]))
+
+
+class OpenLoop(NamedTuple):
+    """What ``mujoco.rollout`` is given for a flat batch of ``B`` plans."""
+
+    initial: np.ndarray
+    """(B, nstate) full physics states: the plans' first points, at rest."""
+    controls: np.ndarray
+    """(B, ticks, ncontrol) each tick's ctrl (nu) then mocap positions (3 nmocap)."""
+    control_spec: int
+    """The mjtState bits of a control vector."""
+    q_ref: np.ndarray
+    """(B, ticks, J) the reference at every tick's start [rad]."""
+
+
+def open_loop_inputs(
+    hand: Hand, plan: lspb_jax.Plan, config: control.Config, qpos=None, reference=None
+) -> OpenLoop:
+    """The control law as open-loop inputs, for a plan with one batch dimension
+    (``reference``: its ``(q, qd)`` at the ticks, if already evaluated)."""
+    m = hand.mj_model
+    B = plan.points.shape[0]
+    ticks = control.tick_times(config, plan.points.dtype)
+    if reference is None:  # the reference at every tick's start, for the whole batch at once
+        sample = lspb_jax.evaluate(plan_like(plan), ticks)
+        reference = (sample.q, sample.qd)
+    q_ref = np.asarray(reference[0], np.float64)  # (B, ticks, J)
+    target = control.actuator_target(
+        q_ref,
+        np.asarray(reference[1], np.float64),
+        tuple(np.asarray(g, np.float64) for g in control.position_gains(hand)),
+        config.velocity_feedforward,
     )
+    spec = int(mujoco.mjtState.mjSTATE_CTRL)
+    if m.nmocap:
+        spec |= int(mujoco.mjtState.mjSTATE_MOCAP_POS)
+    controls = np.zeros((B, config.num_ticks, m.nu + 3 * m.nmocap))
+    controls[..., hand.actuator_ids] = target
+    if m.nmocap:
+        mocap_bodies = np.flatnonzero(m.body_mocapid >= 0)
+        mocap0 = np.zeros((m.nmocap, 3))
+        mocap0[m.body_mocapid[mocap_bodies]] = m.body_pos[mocap_bodies]
+        mocap = np.broadcast_to(mocap0, (config.num_ticks, m.nmocap, 3)).copy()
+        if hand.palm_mocap_id is not None and config.lift_height:
+            mocap[:, hand.palm_mocap_id, 2] += control.lift(ticks.astype(np.float64), config)
+        controls[..., m.nu :] = mocap.reshape(config.num_ticks, -1)
+    initial = _initial_states(hand, m, np.asarray(plan.points)[:, 0], qpos)
+    return OpenLoop(initial, controls, spec, q_ref)
 
 
 def cpu_values_per_step(hand: Hand) -> int:
@@ -250,7 +276,12 @@ class _Records:
         frame_qpos, frame_qvel, frame_sensors = take(qpos), take(qvel), take(sensors)
         if np.any(good_tick < 0):  # bad from the first tick: the initial state's record
             frame_qpos, frame_qvel, frame_sensors = _initial_records(
-                m, hand, initial, first_points, good_tick < 0, (frame_qpos, frame_qvel, frame_sensors)
+                m,
+                hand,
+                initial,
+                first_points,
+                good_tick < 0,
+                (frame_qpos, frame_qvel, frame_sensors),
             )
 
         a = self.arrays
@@ -292,7 +323,11 @@ class _Records:
 def _initial_states(hand: Hand, m: mujoco.MjModel, first_points, qpos) -> np.ndarray:
     """(B, nstate) full physics states: the plan's first point, at rest (as the MJX rollout)."""
     base = np.asarray(hand.qpos0 if qpos is None else qpos, np.float64)
-    full = np.asarray(hand.full_qpos(np.asarray(first_points), base), np.float64)  # (B, nq)
+    # hand.full_qpos in NumPy (no JAX dispatch here): coupled joints follow their drivers.
+    full = np.repeat(base[None], len(first_points), 0)  # (B, nq)
+    full[:, hand.qpos_ids] = first_points
+    for target, source, gain in hand.coupled:
+        full[:, target] = gain * full[:, source]
     d = mujoco.MjData(m)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     template = np.zeros(mujoco.mj_stateSize(m, spec))

@@ -36,6 +36,7 @@ import numpy as np
 
 import lspb_jax
 from mjx_hand.backend import resolve_backend
+from mjx_hand.control import make_config, tick_times
 from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
 from mjx_hand.cpu_rollout import cpu_rollout, cpu_values_per_step
 from mjx_hand.model import Hand, mjx
@@ -178,14 +179,19 @@ class Objective:
 
     def __call__(self, durations, accels, points=None) -> Evaluation:
         """Plan, roll out and score a batch: durations (B, n-1), accels (B, n, J), points (B, n, J)."""
+        if self.forward_backend == "mujoco":
+            durations, accels = np.asarray(durations), np.asarray(accels)
+            if points is None:
+                points = np.broadcast_to(self.points, (*durations.shape[:-1], *self.points.shape))
+            return self._evaluate_cpu(durations, accels, np.asarray(points))
         durations = jnp.asarray(durations)
         if points is None:
             points = jnp.broadcast_to(
                 jnp.asarray(self.points), (*durations.shape[:-1], *self.points.shape)
             )
-        if self.forward_backend == "mujoco":
-            return self._evaluate_cpu(durations, jnp.asarray(accels), jnp.asarray(points))
-        return self._jit("evaluate", self.evaluate)(durations, jnp.asarray(accels), jnp.asarray(points))
+        return self._jit("evaluate", self.evaluate)(
+            durations, jnp.asarray(accels), jnp.asarray(points)
+        )
 
     def _jit(self, key: str, fn):
         # One jitted function per objective and use (the objective is static: hashed by identity).
@@ -194,12 +200,8 @@ class Objective:
             object.__setattr__(self, key, jax.jit(fn))
         return self.__dict__[key]
 
-    def _evaluate_cpu(self, durations, accels, points) -> Evaluation:
-        """A forward batch on C MuJoCo: plan and score in JAX, simulate in ``mujoco.rollout``."""
-        planned, feasible = self._jit("plan", self._plan)(durations, accels, points)
-        out = cpu_rollout(
-            self.hand,
-            planned,
+    def _rollout_options(self) -> dict:
+        return dict(
             ctrl_dt=self.ctrl_dt,
             stride=self.stride,
             horizon=self.horizon,
@@ -207,14 +209,34 @@ class Objective:
             lift_start=self.lift_start,
             lift_duration=self.lift_duration,
         )
+
+    def _evaluate_cpu(self, durations, accels, points) -> Evaluation:
+        """A forward batch on C MuJoCo: plan, reference and score in two jitted programs,
+        simulate in ``mujoco.rollout``."""
+        planned, feasible, reference = self._jit("plan_reference", self._plan_reference)(
+            durations, accels, points
+        )
+        out = cpu_rollout(self.hand, planned, reference=reference, **self._rollout_options())
         dtype = planned.points.dtype
-        out = out._replace(**{f: np.asarray(getattr(out, f), dtype) for f in out._fields if f != "diverged"})
+        out = out._replace(
+            **{f: np.asarray(getattr(out, f), dtype) for f in out._fields if f != "diverged"}
+        )
         return self._jit("score", self._score)(planned, feasible, out)
 
     def _plan(self, durations, accels, points):
         planned = lspb_jax.plan(points, durations, accels)
         feasible = jnp.all(planned.feasible, axis=-1) & (planned.duration <= self.max_duration)
         return planned, feasible
+
+    def _plan_reference(self, durations, accels, points):
+        """The plans, their flags, and their reference (q, qd) at every control tick's start."""
+        planned, feasible = self._plan(durations, accels, points)
+        config = make_config(
+            self.hand, self.max_duration, velocity_feedforward=False, remat=False,
+            differentiable=False, max_speed=100.0, **self._rollout_options(),
+        )  # fmt: skip
+        sample = lspb_jax.evaluate(planned, tick_times(config, planned.points.dtype))
+        return planned, feasible, (sample.q, sample.qd)
 
     def _score(self, planned, feasible, out) -> Evaluation:
         targets = jnp.broadcast_to(
@@ -232,15 +254,7 @@ class Objective:
         """The unjitted batch evaluation on MJX (to compose under your own jit/grad/vmap)."""
         planned, feasible = self._plan(durations, accels, points)
         out = rollout(
-            self.hand,
-            planned,
-            ctrl_dt=self.ctrl_dt,
-            stride=self.stride,
-            horizon=self.horizon,
-            lift_height=self.lift_height,
-            lift_start=self.lift_start,
-            lift_duration=self.lift_duration,
-            differentiable=self.differentiable,
+            self.hand, planned, differentiable=self.differentiable, **self._rollout_options()
         )
         return self._score(planned, feasible, out)
 

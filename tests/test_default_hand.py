@@ -50,7 +50,9 @@ def grasp(hand):
     depth, accel = closing_settings()
     points = np.stack([np.zeros((64, 12), np.float32), depth[:, None] * CLOSED], axis=1)
     planned = lspb_jax.plan(
-        points, np.full((64, 1), 0.6, np.float32), np.broadcast_to(accel[:, None, None], (64, 2, 12))
+        points,
+        np.full((64, 1), 0.6, np.float32),
+        np.broadcast_to(accel[:, None, None], (64, 2, 12)),
     )
     return planned, mjx_hand.rollout(hand, planned, **ROLLOUT)
 

@@ -250,3 +250,70 @@ def test_rollout_errors_name_the_problem(gripper):
 
     with pytest.raises(ValueError, match="needs a static horizon"):
         jax.jit(traced)(plans.durations)
+
+
+# ---------------------------------------------------------------- the "mujoco" backend
+
+
+def test_cpu_rollout_records_what_mjx_records(gripper, rolled):
+    """Every recorded field of the C MuJoCo backend against the MJX rollout of the same plans
+    (the cube settling on the table differs most: 7e-5 m in its first frames)."""
+    plans, out = rolled
+    cpu = mjx_hand.cpu_rollout(gripper, plans, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE)
+    assert type(cpu) is mjx_hand.Rollout and cpu.q.dtype == np.float64
+    np.testing.assert_allclose(cpu.time, out.time, rtol=1e-6)
+    np.testing.assert_array_equal(cpu.q_ref, np.asarray(out.q_ref, np.float64))
+    np.testing.assert_array_equal(cpu.diverged, out.diverged)
+    tolerance = {"q": 1e-5, "qd": 1e-3, "fingertips": 1e-5, "palm_pos": 1e-6,
+                 "object_pos": 2e-4, "object_quat": 1e-3, "contact_force": 1e-3,
+                 "tracking_error": 1e-5}  # fmt: skip
+    for field, atol in tolerance.items():
+        np.testing.assert_allclose(
+            getattr(cpu, field), getattr(out, field), atol=atol, err_msg=field
+        )
+    np.testing.assert_allclose(cpu.effort, out.effort, rtol=1e-3, atol=1e-6)
+    # Velocity feed-forward and the chunking over the batch change nothing else.
+    one_by_one = mjx_hand.cpu_rollout(
+        gripper, plans, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE, chunk_size=1, num_threads=1
+    )
+    for field in ("q", "fingertips", "contact_force"):
+        np.testing.assert_array_equal(getattr(one_by_one, field), getattr(cpu, field))
+
+
+def test_cpu_rollout_divergence_is_frozen_and_isolated(gripper, rolled):
+    """As in MJX: a NaN reference in element 0's last segment flags it and freezes it at its
+    last good tick; its earlier frames and element 1 are those of the clean run."""
+    plans, _ = rolled
+    clean = mjx_hand.cpu_rollout(gripper, plans, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE)
+    last = plans.num_segments - 1
+    poisoned = plans._replace(anchor_positions=plans.anchor_positions.at[0, last].set(jnp.nan))
+    bad = mjx_hand.cpu_rollout(gripper, poisoned, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE)
+    np.testing.assert_array_equal(bad.diverged, [True, False])
+    starts = float(np.min(np.asarray(plans.segment_start_times)[0, last]))
+    ok = np.asarray(clean.time) <= starts - CTRL_DT
+    assert 3 <= ok.sum() < len(ok) - 3
+    for field in ("q", "qd", "fingertips", "contact_force", "effort"):
+        np.testing.assert_array_equal(getattr(bad, field)[0][ok], getattr(clean, field)[0][ok])
+        np.testing.assert_array_equal(
+            getattr(bad, field)[1], getattr(clean, field)[1], err_msg=field
+        )
+        frozen = getattr(bad, field)[0][~ok]
+        assert np.all(np.isfinite(frozen)) and np.all(frozen == frozen[-1]), field
+    # A speed limit below what the closing reaches: flagged from the first fast tick.
+    slow = mjx_hand.cpu_rollout(
+        gripper, plans, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE, max_speed=0.5
+    )
+    assert np.all(slow.diverged)
+    np.testing.assert_array_equal(slow.q[:, -1], slow.q[:, -2])
+    assert np.max(np.abs(slow.qd)) <= 0.5
+
+
+def test_cpu_rollout_errors_name_the_problem(gripper):
+    plans = closing_plans()
+    with pytest.raises(ValueError, match="ctrl_dt = 0.003 must be a positive multiple"):
+        mjx_hand.cpu_rollout(gripper, plans, ctrl_dt=0.003)
+    with pytest.raises(ValueError, match="lift_height needs a hand whose palm is a mocap body"):
+        mjx_hand.cpu_rollout(gripper, plans, lift_height=0.05)
+    bare = mjx_hand.Hand.from_model(gripper.mj_model)
+    with pytest.raises(ValueError, match=r"has none \(made by Hand.from_model without spec=\)"):
+        mjx_hand.cpu_rollout(bare, plans)

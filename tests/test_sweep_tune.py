@@ -31,7 +31,7 @@ AXES = (Axis("start", 1.0, 3.0, points=(0,)), Axis("rest", 1.0, 3.0, points=(1, 
 def setup():
     hand = mjx_hand.Hand.load(GRIPPER)
     task = mjx_hand.default_task(hand, durations=(0.1, 0.1))
-    objective = Objective.create(hand, task, hold=0.05, differentiable=False)
+    objective = Objective.create(hand, task, hold=0.05, differentiable=False, backend="mjx")
     return hand, task, objective
 
 
@@ -235,6 +235,45 @@ def test_sweep_resumes_without_recomputing(setup, swept, tmp_path, monkeypatch):
         sweep(objective, AXES, **kwargs, resume=False)
     with open(out) as f:
         assert f.read() == before
+
+
+def test_sweep_on_the_mujoco_backend_agrees_and_is_recorded(setup, swept, tmp_path):
+    """The same six settings on C MuJoCo threads: the same costs (the MJX sweep's to 1e-3),
+    the backend in the sweep's configuration, and a resume on the other backend refused."""
+    _, task, objective = setup
+    result, _ = swept
+    out = str(tmp_path / "cpu.csv")
+    kwargs = dict(num=6, method="sobol", durations=task.durations, accels=task.accels,
+                  out=out, progress=False)  # fmt: skip
+    cpu = sweep(objective, AXES, backend="mujoco", **kwargs)
+    np.testing.assert_allclose(cpu.total, result.total, rtol=1e-3)
+    np.testing.assert_array_equal(cpu.feasible, result.feasible)
+    np.testing.assert_array_equal(cpu.diverged, result.diverged)
+    with open(os.path.splitext(out)[0] + ".json") as f:
+        assert json.load(f)["objective"]["backend"] == "mujoco"
+    with pytest.raises(ValueError, match=r"differs in: objective.backend"):
+        sweep(objective, AXES, backend="mjx", **kwargs)
+
+
+def test_backend_choice():
+    from mjx_hand.backend import resolve_backend
+
+    assert jax.default_backend() == "cpu" and mjx_hand.default_backend() == "mujoco"
+    assert resolve_backend("auto") == "mujoco" and resolve_backend("mjx") == "mjx"
+    with pytest.raises(ValueError, match=r"backend = 'warp'; expected 'auto' or one of"):
+        resolve_backend("warp")
+
+
+def test_objective_backend_is_checked_and_tune_refuses_mujoco(setup):
+    hand, task, objective = setup
+    with pytest.raises(ValueError, match=r"backend = 'gpu'"):
+        Objective.create(hand, task, backend="gpu")
+    cpu = objective.with_backend("mujoco")
+    assert cpu.forward_backend == "mujoco" and objective.with_backend("mjx") is objective
+    with pytest.raises(
+        ValueError, match=r"tune needs gradients, and the objective's backend is 'mujoco'"
+    ):
+        tune(cpu, task.durations[None], task.accels[None], steps=1, progress=False)
 
 
 # ---------------------------------------------------------------- tuning
