@@ -8,7 +8,10 @@ threads for forward runs: :func:`cpu_rollout`), a grasp cost, batch sweeps
 
 # First, before anything can start a JAX backend: the CPU XLA setting MJX needs
 # (importing it applies it; see mjx_hand/_xla.py).
-from mjx_hand import _xla  # noqa: F401
+from mjx_hand import (
+    _xla,  # noqa: F401
+    control,
+)
 from mjx_hand.backend import BACKENDS, default_backend
 from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
 from mjx_hand.cpu_rollout import cpu_rollout
@@ -35,6 +38,7 @@ __all__ = [
     "SweepResult",
     "Task",
     "TuneResult",
+    "control",
     "cpu_rollout",
     "default_backend",
     "default_task",

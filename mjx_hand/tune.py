@@ -108,9 +108,10 @@ def tune(
         parametrization cannot reach are raised to its lowest).
       points: (B, n, J) via points [rad]; default the objective's.
       steps: total steps (a resumed run continues up to it).
-      optimizer: any ``optax.GradientTransformation``; default
-        ``optax.adam(learning_rate)``.
-      clip_norm: per-element gradient norm limit; None: no clipping.
+      optimizer: any ``optax.GradientTransformation``; default Adam at
+        ``learning_rate`` (injected as state: ``optax.inject_hyperparams``).
+      clip_norm: per-element gradient norm limit (:func:`clip_per_element`,
+        first in the optimizer's chain); None: no clipping.
       tune_accels, tune_durations, tune_points: what is optimized.
       duration_range: each duration stays within these factors of its start.
       point_range: largest via-point offset [rad].
@@ -172,8 +173,13 @@ def tune(
     lspb_jax.plan(points, durations, accels)  # eager: raises, naming the index, if infeasible
     mesh = _sharding.batch_mesh(devices)
     _sharding.check_divisible(B, mesh, "the batch B")
-    optimizer_key = ("adam", float(learning_rate)) if optimizer is None else optimizer
-    optimizer = optax.adam(learning_rate) if optimizer is None else optimizer
+    # The default's learning rate is optimizer state, not a constant of the program:
+    # runs that differ only in it share one compiled step.
+    optimizer_key = "adam" if optimizer is None else optimizer
+    if optimizer is None:
+        optimizer = optax.inject_hyperparams(optax.adam)(learning_rate=float(learning_rate))
+    if clip_norm is not None:
+        optimizer = optax.chain(clip_per_element(clip_norm), optimizer)
 
     fixed = {
         "low": durations * low,
@@ -299,6 +305,28 @@ def tune(
     )
 
 
+def element_norms(tree) -> jax.Array:
+    """(B,) the Euclidean norm of each batch element's part of ``tree`` (leading axis B)."""
+    leaves = jax.tree.leaves(tree)
+    return jnp.sqrt(sum(jnp.sum(jnp.square(g), axis=tuple(range(1, g.ndim))) for g in leaves))
+
+
+def clip_per_element(max_norm: float) -> optax.GradientTransformation:
+    """Scale each batch element's update (the leading axis of every leaf) to norm at most
+    ``max_norm``, each on its own: one element's large gradient leaves the others' alone.
+    (``optax.clip_by_global_norm`` would scale the whole batch by one factor.)"""
+    if not max_norm > 0:
+        raise ValueError(f"clip_norm = {max_norm} must be positive")
+
+    def update(updates, state, params=None):
+        del params
+        scale = jnp.minimum(1.0, max_norm / jnp.maximum(element_norms(updates), 1e-30))
+        clipped = jax.tree.map(lambda g: g * scale.reshape((-1,) + (1,) * (g.ndim - 1)), updates)
+        return clipped, state
+
+    return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
+
+
 _FUNCTIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
@@ -321,12 +349,7 @@ def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimize
     def step(params, opt_state, fixed):
         grads, evaluation = jax.grad(loss, has_aux=True)(params, fixed)
         grads = {k: v for k, v in grads.items() if k in active}
-        norm = jnp.sqrt(
-            sum(jnp.sum(jnp.square(g), axis=tuple(range(1, g.ndim))) for g in grads.values())
-        )
-        if clip_norm is not None:
-            scale = jnp.minimum(1.0, clip_norm / jnp.maximum(norm, 1e-30))
-            grads = {k: g * scale.reshape((-1,) + (1,) * (g.ndim - 1)) for k, g in grads.items()}
+        norm = element_norms(grads)  # before clipping (the chain's first transformation)
         trainable = {k: params[k] for k in active}
         updates, opt_state = optimizer.update(grads, opt_state, trainable)
         trainable = optax.apply_updates(trainable, updates)

@@ -156,21 +156,30 @@ def test_rollout_matches_cpu_mujoco(hand, grasp):
 
 
 def test_ik_reaches_targets_on_the_object(hand):
+    """Two target sets, 100 iterations: the program default_task compiles."""
     rng = np.random.default_rng(1)
     lower, upper = hand.joint_ranges[:, 0], hand.joint_ranges[:, 1]
-    q_true = rng.uniform(lower * 0.5, upper * 0.5 + 0.2 * (upper > 1), (3, 12)).clip(lower, upper)
-    targets = np.stack([np.asarray(mjx_hand.fingertip_positions(hand, q)) for q in q_true])
-    result = mjx_hand.solve_ik(hand, targets, iterations=80)
+    q_true = rng.uniform(lower * 0.5, upper * 0.5 + 0.2 * (upper > 1), (2, 12)).clip(lower, upper)
+    m, d = hand.mj_model, mujoco.MjData(hand.mj_model)
+
+    def tips(q):
+        d.qpos[:] = np.asarray(hand.full_qpos(q))
+        mujoco.mj_kinematics(m, d)
+        return d.site_xpos[hand.fingertip_site_ids].copy()
+
+    targets = np.stack([tips(q) for q in q_true])
+    result = mjx_hand.solve_ik(hand, targets, iterations=100)
     assert np.all(np.asarray(result.residual) < 1e-3), result.residual
+    np.testing.assert_allclose(
+        np.stack([tips(q) for q in np.asarray(result.q)]), targets, atol=1e-3
+    )
     # In the object's frame: the same targets, expressed relative to the object.
-    m = hand.mj_model
-    d = mujoco.MjData(m)
     d.qpos[:] = hand.qpos0
-    mujoco.mj_forward(m, d)
+    mujoco.mj_kinematics(m, d)
     position = d.xpos[hand.object_body_id]
     rotation = d.xmat[hand.object_body_id].reshape(3, 3)
     local = np.einsum("ji,bfj->bfi", rotation, targets - position)
-    again = mjx_hand.solve_ik(hand, local, frame="object", iterations=80)
+    again = mjx_hand.solve_ik(hand, local, frame="object", iterations=100)
     assert np.all(np.asarray(again.residual) < 1e-3)
 
 

@@ -81,21 +81,35 @@ def test_object_parameters(gripper):
     np.testing.assert_allclose(hand.mj_model.geom_friction[geom, 0], 0.7)
 
 
+def tip_positions(hand, q):
+    """(F, 3) fingertip sites at joint angles q, by C MuJoCo kinematics (the reference)."""
+    m, d = hand.mj_model, mujoco.MjData(hand.mj_model)
+    d.qpos[:] = np.asarray(hand.full_qpos(q))
+    mujoco.mj_kinematics(m, d)
+    return d.site_xpos[hand.fingertip_site_ids].copy()
+
+
 def test_ik_reaches_reachable_targets(gripper):
+    """Two target sets per call, 100 iterations: the program default_task compiles."""
     rng = np.random.default_rng(0)
     lower, upper = gripper.joint_ranges[:, 0], gripper.joint_ranges[:, 1]
     q_true = rng.uniform(lower + 0.1, upper - 0.1, (4, gripper.num_joints))
-    targets = np.stack(
-        [np.asarray(mjx_hand.fingertip_positions(gripper, jnp.asarray(q))) for q in q_true]
-    )
-    result = mjx_hand.solve_ik(gripper, targets)
-    assert result.q.shape == (4, 4) and result.residual.shape == (4, 2)
-    assert np.all(result.residual < 1e-3), result.residual  # under 1 mm
-    assert np.all((np.asarray(result.q) >= lower - 1e-6) & (np.asarray(result.q) <= upper + 1e-6))
+    targets = np.stack([tip_positions(gripper, q) for q in q_true])
+    for pair in (targets[:2], targets[2:]):
+        result = mjx_hand.solve_ik(gripper, pair, iterations=100)
+        assert result.q.shape == (2, 4) and result.residual.shape == (2, 2)
+        assert np.all(result.residual < 1e-3), result.residual  # under 1 mm
+        q = np.asarray(result.q)
+        assert np.all((q >= lower - 1e-6) & (q <= upper + 1e-6))
+        # The angles found put the tips there in C MuJoCo too.
+        reached = np.stack([tip_positions(gripper, x) for x in q])
+        np.testing.assert_allclose(reached, pair, atol=1e-3)
     # An unreachable target: the residual says so, the angles stay in range.
-    far = targets[:1] + np.array([0.0, 0.0, 0.5])
-    miss = mjx_hand.solve_ik(gripper, far)
-    assert np.all(miss.residual > 0.3)
+    far = np.stack([targets[0], targets[1] + np.array([0.0, 0.0, 0.5])])
+    miss = mjx_hand.solve_ik(gripper, far, iterations=100)
+    assert np.all(np.asarray(miss.residual[0]) < 1e-3) and np.all(
+        np.asarray(miss.residual[1]) > 0.3
+    )
     assert np.all((np.asarray(miss.q) >= lower - 1e-6) & (np.asarray(miss.q) <= upper + 1e-6))
 
 
@@ -214,15 +228,21 @@ def test_grasp_cost_terms(gripper, rolled):
 
 
 def test_velocity_feedforward_reduces_lag(gripper, rolled):
+    """On the C MuJoCo backend (the control law is mjx_hand.control's, shared with MJX;
+    feed-forward there would compile another MJX program)."""
     plans, out = rolled
-    fed = mjx_hand.rollout(
-        gripper, plans, ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE, velocity_feedforward=True
-    )
+    kw = dict(ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE)
+    plain = mjx_hand.cpu_rollout(gripper, plans, **kw)
+    fed = mjx_hand.cpu_rollout(gripper, plans, **kw, velocity_feedforward=True)
     moving = np.asarray(out.time) < 0.5  # while the plan moves
-    assert np.max(np.asarray(fed.tracking_error)[:, moving]) < np.max(
-        np.asarray(out.tracking_error)[:, moving]
+    assert np.max(fed.tracking_error[:, moving]) < np.max(plain.tracking_error[:, moving])
+    np.testing.assert_allclose(fed.q[:, -1], plain.q[:, -1], atol=2e-3)  # same end pose
+    kp, kv = mjx_hand.control.position_gains(gripper)
+    q, qd = np.array([0.1, 0.2, 0.3, 0.4]), np.array([1.0, -1.0, 2.0, 0.0])
+    np.testing.assert_allclose(
+        mjx_hand.control.actuator_target(q, qd, (kp, kv), True), q + kv / kp * qd
     )
-    np.testing.assert_allclose(fed.q[:, -1], out.q[:, -1], atol=2e-3)  # same end pose
+    assert mjx_hand.control.actuator_target(q, qd, (kp, kv), False) is q
 
 
 def test_rollout_errors_name_the_problem(gripper):
