@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import importlib.metadata
 import json
 import os
@@ -47,6 +48,14 @@ def parser(doc: str, experiment: str) -> argparse.ArgumentParser:
         default=None,
         help="palm lift [m] (default 0.06 with a mocap palm)",
     )
+    p.add_argument(
+        "--durations",
+        type=float,
+        nargs="+",
+        default=None,
+        help="the task's segment durations [s] (default: mjx_hand.default_task's)",
+    )
+    p.add_argument("--hold", type=float, default=None, help="simulated hold after the lift [s]")
     p.add_argument(
         "--backend",
         choices=("auto", "mjx", "mujoco"),
@@ -131,23 +140,42 @@ def _plain(x):
 
 
 def setup(args, *, differentiable: bool = True):
-    """The hand, its default task and the objective (lift when the palm is a mocap body)."""
-    import mjx_hand
+    """The hand, its default task and the objective (lift when the palm is a mocap body).
+
+    Cached per process and arguments: scripts run one after another in one process
+    (the tests, a notebook) share the objects, and so the programs compiled for them.
+    """
+    return _setup(
+        args.model,
+        args.lift_height,
+        tuple(args.durations) if getattr(args, "durations", None) else None,
+        getattr(args, "hold", None),
+        getattr(args, "backend", "auto"),
+        differentiable,
+    )
+
+
+@functools.lru_cache(maxsize=4)
+def _setup(model, lift, durations, hold, backend, differentiable):
     from mjx_hand.objective import Objective
 
-    hand = mjx_hand.Hand.load(args.model)
-    task = mjx_hand.default_task(hand)
-    lift = args.lift_height
+    hand, task = _hand_and_task(model, durations)
     if lift is None:
         lift = 0.06 if hand.palm_mocap_id is not None else 0.0
+    options = {} if hold is None else {"hold": hold}
     objective = Objective.create(
-        hand,
-        task,
-        lift_height=lift,
-        differentiable=differentiable,
-        backend=getattr(args, "backend", "auto"),
+        hand, task, lift_height=lift, differentiable=differentiable, backend=backend, **options
     )
     return hand, task, objective
+
+
+@functools.lru_cache(maxsize=4)
+def _hand_and_task(model, durations):
+    import mjx_hand
+
+    hand = mjx_hand.Hand.load(model)
+    task = mjx_hand.default_task(hand, **({} if durations is None else {"durations": durations}))
+    return hand, task
 
 
 def acceleration_axes(task, low: float, high: float):

@@ -169,12 +169,6 @@ def select_backend() -> tuple[str, dict]:
 # the rollout, replayed in CPU MuJoCo
 
 
-def smooth_fraction(x: float) -> float:
-    """0 -> 1 over x in [0, 1] with zero end velocities (as ``mjx_hand.rollout``'s lift)."""
-    x = min(max(x, 0.0), 1.0)
-    return 2.0 * x * x if x < 0.5 else 1.0 - 2.0 * (1.0 - x) ** 2
-
-
 def fingertip_forces(hand, m, d) -> list[float]:
     """Normal contact force [N] between each fingertip's body and the object."""
     import mujoco
@@ -250,24 +244,26 @@ def simulate_and_render(hand, plan, args, timing):
     m = hand.mj_model
     m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), args.width)
     m.vis.global_.offheight = max(int(m.vis.global_.offheight), args.height)
-    substeps = int(round(args.ctrl_dt / hand.timestep))
-    if substeps < 1 or abs(substeps * hand.timestep - args.ctrl_dt) > 1e-9:
-        raise ValueError(
-            f"--ctrl-dt {args.ctrl_dt} must be a positive multiple of the timestep {hand.timestep}"
-        )
-    if args.lift_height and hand.palm_mocap_id is None:
-        raise ValueError("--lift-height needs a hand whose palm is a mocap body (pass 0)")
+    # The rollout's control law and schedule (mjx_hand.control), one tick per frame stride.
+    from mjx_hand import control
+
     plan_end = float(np.max(np.asarray(plan.duration)))
     lift_start = plan_end + args.lift_delay
-    horizon = lift_start + args.lift_duration + args.hold
-    num_ticks = int(np.ceil(horizon / args.ctrl_dt))
+    config = control.make_config(
+        hand, plan_end, ctrl_dt=args.ctrl_dt, horizon=lift_start + args.lift_duration + args.hold,
+        stride=1, velocity_feedforward=False, lift_height=args.lift_height,
+        lift_start=lift_start, lift_duration=args.lift_duration, remat=False,
+        differentiable=False, max_speed=np.inf,
+    )  # fmt: skip
+    substeps, num_ticks = config.substeps, config.num_ticks
     stride = max(1, int(round(1.0 / (args.fps * args.ctrl_dt))))
 
-    # The plan's reference at every tick, in one call (the rollout's real-time
-    # generator gives the same samples tick by tick).
+    # The plan's reference at every tick's start, in one call (the rollout's
+    # real-time generator gives the same samples tick by tick).
     one = jax.tree.map(lambda x: x[0], plan)
-    ticks = np.arange(num_ticks) * args.ctrl_dt
-    q_ref = np.asarray(lspb_jax.evaluate(one, ticks.astype(np.float32)).q, np.float64)
+    ticks = control.tick_times(config, np.float32)
+    q_ref = np.asarray(lspb_jax.evaluate(one, ticks).q, np.float64)
+    lift = control.lift(ticks.astype(np.float64), config)  # (ticks,) the palm's rise [m]
 
     # Initial state as in mjx_hand.rollout: the model's qpos0, the actuated
     # joints at the plan's first point (coupled joints following), ctrl there too.
@@ -302,9 +298,7 @@ def simulate_and_render(hand, plan, args, timing):
         d.ctrl[hand.actuator_ids] = q_ref[index]
         if hand.palm_mocap_id is not None and args.lift_height:
             d.mocap_pos[:] = mocap0
-            d.mocap_pos[hand.palm_mocap_id, 2] += args.lift_height * smooth_fraction(
-                (now - lift_start) / args.lift_duration
-            )
+            d.mocap_pos[hand.palm_mocap_id, 2] += lift[index]
         for _ in range(substeps):
             mujoco.mj_step(m, d)
         if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):

@@ -52,6 +52,26 @@ def pytest_sessionstart(session):
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
+# The modules that compile the big MJX programs, longest first. pytest-xdist hands
+# whole modules to its workers in collection order (--dist loadfile with
+# --no-loadscope-reorder, see pyproject.toml): these go out first, one per worker,
+# and the many short modules fill in behind them.
+HEAVY_FIRST = (
+    "test_experiments.py",
+    "test_differentiable.py",
+    "test_sweep_tune.py",
+    "test_default_hand.py",
+    "test_hand.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    def rank(item):
+        name = os.path.basename(str(item.fspath))
+        return HEAVY_FIRST.index(name) if name in HEAVY_FIRST else len(HEAVY_FIRST)
+
+    items.sort(key=rank)  # stable: the order within a module is kept
+
 
 def pytest_configure(config):
     """Settings every test process inherits: xdist workers and the scripts tests start.

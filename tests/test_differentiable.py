@@ -152,50 +152,111 @@ def test_gradient_matches_finite_differences_and_forward_is_unchanged():
         np.testing.assert_allclose(grad, fd, rtol=1e-6)
 
 
-def test_rollout_gradient_is_finite_sane_and_isolated():
-    """Gradient of a contact-free gripper rollout, float64: against central differences to
-    1e-4, finite and of sane size, and a diverging element's zero and isolated."""
+def test_grasp_gradient_matches_finite_differences_sane_and_isolated(capsys):
+    """One float64 value_and_grad of the gripper's grasp cost (the test objective's task,
+    rollout and weights, through the parametrization tune optimizes: accelerations from
+    ``theta`` by ``lspb_jax.accels_from_params``) serves every check:
+
+    - element 0 grasps the cube (contact): central differences in both durations, the two
+      ``theta`` entries and the interior via-point coordinate with the largest gradients,
+      to 1.5e-2 (the physics is only piecewise smooth; measured 2026-12-16, XLA -O0:
+      0.49% and 0.91% for the durations, 1e-7 for theta, 5e-8 for the points);
+    - element 1 opens the fingers away from the cube (no hand contact): a random direction
+      in its ``theta``, to 1e-4;
+    - the gradient is finite and of sane size;
+    - a plan too long for the rollout costs the penalty, with a zero gradient;
+    - element 0 poisoned (a NaN reference, so its rollout diverges): its gradient is zero,
+      element 1's unchanged.
+    """
     with x64_enabled():
         hand = mjx_hand.Hand.load(GRIPPER)
-        points = jnp.array([[0.0, 0.0, 0.0, 0.0], [0.3, 0.5, 0.3, 0.5]], jnp.float64)
-        durations = jnp.full((2, 1), 0.3, jnp.float64)
+        task = mjx_hand.default_task(hand, durations=(0.1, 0.1))
+        objective = mjx_hand.Objective.create(hand, task, hold=0.05)
+        opening = task.points.astype(np.float64)
+        opening[1:] = opening[0] + np.array([[-0.1, 0.0, -0.1, 0.0], [-0.2, -0.1, -0.2, -0.1]])
+        points = jnp.asarray(np.stack([task.points.astype(np.float64), opening]))
+        durations = jnp.asarray(np.stack([task.durations, task.durations]), jnp.float64)
+        accels = jnp.asarray(np.stack([task.accels, task.accels]), jnp.float64) * 1.3
+        accels = accels.at[1].set(lspb_jax.accel_bounds(points[1], durations[1]) * 2.0 + 1.0)
+        theta = lspb_jax.accels_to_params(points, durations, accels)
+        targets = jnp.asarray(np.stack([objective.targets] * 2), jnp.float64)
 
-        def cost(accels, poison):
-            plan = lspb_jax.plan(jnp.stack([points, points]), durations, accels)
-            # Element 0 may be poisoned (a NaN reference) to check isolation.
+        def cost(durations, theta, points, poison):
+            """Objective.evaluate's computation, written out so element 0 can be poisoned."""
+            plan = lspb_jax.plan(
+                points, durations, lspb_jax.accels_from_params(points, durations, theta)
+            )
+            feasible = jnp.all(plan.feasible, -1) & (plan.duration <= objective.max_duration)
             anchors = plan.anchor_positions
             plan = plan._replace(
                 anchor_positions=anchors.at[0].set(jnp.where(poison, jnp.nan, anchors[0]))
             )
             out = mjx_hand.rollout(
-                hand, plan, ctrl_dt=0.01, horizon=0.2, stride=5, differentiable=True
-            )
-            per_element = jnp.sum(out.fingertips[..., -1, 0, :], axis=-1) + jnp.sum(
-                out.q[..., -1, :], axis=-1
-            )
-            return jnp.sum(jnp.where(out.diverged, 0.0, per_element)), out.diverged
+                hand, plan, ctrl_dt=objective.ctrl_dt, stride=objective.stride,
+                horizon=objective.horizon, differentiable=True,
+            )  # fmt: skip
+            total = mjx_hand.grasp_cost(plan, out, targets, weights=objective.weights).total
+            total = jnp.where(feasible, total, jax.lax.stop_gradient(objective.infeasible_penalty))
+            return jnp.sum(total), (total, out.diverged)
 
-        accels = jnp.full((2, 2, 4), 60.0, jnp.float64)
-        assert np.all(lspb_jax.plan(jnp.stack([points, points]), durations, accels).feasible)
-        value_and_grad = jax.jit(jax.value_and_grad(cost, has_aux=True))
-        (_, diverged), grad = value_and_grad(accels, False)
-        assert not np.any(diverged)
-        grad = np.asarray(grad)
-        assert np.all(np.isfinite(grad)) and np.max(np.abs(grad)) < 1.0  # rad or m per rad/s^2
-        assert np.max(np.abs(grad)) > 1e-6
-        # Central differences along a random direction in every acceleration, reusing the
-        # compiled value_and_grad's value.
-        direction = np.random.default_rng(0).normal(size=accels.shape)
-        h = 1e-3
-        plus = float(value_and_grad(accels + h * direction, False)[0][0])
-        minus = float(value_and_grad(accels - h * direction, False)[0][0])
-        np.testing.assert_allclose(
-            np.sum(grad * direction), (plus - minus) / (2 * h), rtol=1e-4, atol=1e-10
-        )
-        # A diverging element: its gradient is zero, the other's unchanged and finite.
-        (_, diverged), poisoned = value_and_grad(accels, True)
+        value_and_grad = jax.jit(jax.value_and_grad(cost, argnums=(0, 1, 2), has_aux=True))
+        args = [durations, theta, points]
+        (_, (per_element, diverged)), grads = value_and_grad(*args, False)
+        assert not np.any(diverged) and np.all(per_element < objective.infeasible_penalty)
+        for g in grads:
+            g = np.asarray(g)
+            assert np.all(np.isfinite(g)) and np.max(np.abs(g)) < 1e4  # cost per s, per unit
+        grads = [np.asarray(g) for g in grads]
+
+        def value(*x):
+            return float(value_and_grad(*x, False)[0][0])
+
+        rows = []
+        theta_order = np.argsort(-np.abs(grads[1][0]).reshape(-1))[:2]
+        point_grad = np.abs(grads[2][0])
+        point_grad[[0, -1]] = 0.0  # the interior point
+        checks = [(0, (0, 0)), (0, (0, 1))]
+        checks += [(1, (0, *np.unravel_index(i, theta.shape[1:]))) for i in theta_order]
+        checks.append((2, (0, *np.unravel_index(np.argmax(point_grad), points.shape[1:]))))
+        for arg, index in checks:
+            index = tuple(int(i) for i in index)
+            x = args[arg]
+            h = 1e-6 * max(abs(float(x[index])), 1.0)
+            plus, minus = list(args), list(args)
+            plus[arg], minus[arg] = x.at[index].add(h), x.at[index].add(-h)
+            fd = (value(*plus) - value(*minus)) / (2 * h)
+            rows.append(
+                (
+                    f"{('durations', 'theta', 'points')[arg]}{list(index)}",
+                    grads[arg][index],
+                    fd,
+                    1.5e-2,
+                )
+            )
+        # Element 1, no hand contact: a random direction in all of its theta.
+        direction = np.zeros(theta.shape)
+        direction[1] = np.random.default_rng(0).normal(size=theta.shape[1:])
+        h = 1e-4
+        fd = (value(durations, theta + h * direction, points)
+              - value(durations, theta - h * direction, points)) / (2 * h)  # fmt: skip
+        rows.append(("theta[1] along a random direction", np.sum(grads[1] * direction), fd, 1e-4))
+        # Too long for the rollout (3x the task's, over max_duration = 1.5x): the penalty.
+        (_, (penalty, _)), zero = value_and_grad(3.0 * durations, theta, points, False)
+        np.testing.assert_array_equal(penalty, objective.infeasible_penalty)
+        for g in zero:
+            np.testing.assert_array_equal(g, 0.0)
+        # Element 0 diverges: a zero gradient for it, element 1's the same.
+        (_, (_, diverged)), poisoned = value_and_grad(*args, True)
         np.testing.assert_array_equal(diverged, [True, False])
-        poisoned = np.asarray(poisoned)
-        assert np.all(np.isfinite(poisoned))
-        np.testing.assert_array_equal(poisoned[0], 0.0)
-        np.testing.assert_allclose(poisoned[1], grad[1], rtol=1e-10, atol=1e-14)
+        for g, clean in zip(poisoned, grads, strict=True):
+            g = np.asarray(g)
+            assert np.all(np.isfinite(g))
+            np.testing.assert_array_equal(g[0], 0.0)
+            np.testing.assert_allclose(g[1], clean[1], rtol=1e-10, atol=1e-14)
+    with capsys.disabled():
+        for name, g, fd, _ in rows:
+            print(f"\n  d cost / d {name}: autodiff {g:.6e}, central FD {fd:.6e}, "
+                  f"relative difference {abs(g - fd) / abs(fd):.2e}")  # fmt: skip
+    for name, g, fd, rtol in rows:
+        assert np.isfinite(g) and abs(fd) > 1e-8, name
+        np.testing.assert_allclose(g, fd, rtol=rtol, err_msg=name)

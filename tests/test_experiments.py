@@ -1,35 +1,55 @@
-"""The experiment scripts run end to end (on the small test gripper) and write what they promise.
+"""Gradient tuning, and the experiment scripts end to end, on the small test gripper.
 
-The scripts share their programs (IK, a forward batch of 4 settings, a gradient
-at batch 1) with each other and the other test processes through the session's
-persistent compilation cache (tests/conftest.py).
+Everything here shares one objective and so one compiled gradient program
+(batch 1): the scripts run in-process (their ``main(argv)``) on a short task
+(``--durations 0.1 0.1 --hold 0.05``), ``experiments/_common.setup`` caches
+the hand, task and objective per process, and the tuning tests take theirs
+from it too. Tuning runs that differ only in the learning rate share the
+compiled step (the rate is optimizer state). Forward sweeps and the sampling
+baselines run on the default backend, C MuJoCo on this CPU.
 """
 
+import argparse
+import contextlib
 import importlib.util
+import io
 import json
 import os
-import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
+
+import lspb_jax
+import mjx_hand
+from mjx_hand.tune import tune
 
 pytestmark = pytest.mark.timeout(1500)
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
+EXPERIMENTS = os.path.join(ROOT, "experiments")
 GRIPPER = os.path.join(os.path.dirname(__file__), "models", "two_finger_gripper.xml")
 SCRIPTS = ("demo", "sweep_accelerations", "tune_timing", "compare_methods", "render_grasp")
+SHORT = ["--model", GRIPPER, "--durations", "0.1", "0.1", "--hold", "0.05"]
+if EXPERIMENTS not in sys.path:
+    sys.path.insert(0, EXPERIMENTS)  # the scripts' `import _common`
 
 
-def run(script, *args, check=True):
-    env = dict(os.environ)
-    result = subprocess.run(
-        [sys.executable, f"experiments/{script}.py", *args], cwd=ROOT, env=env,
-        capture_output=True, text=True, timeout=1200, check=False,
-    )  # fmt: skip
-    if check:
-        assert result.returncode == 0, result.stderr[-3000:]
-    return result
+def script(name):
+    spec = importlib.util.spec_from_file_location(
+        f"experiment_{name}", os.path.join(EXPERIMENTS, f"{name}.py")
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def run(name, *args, capsys):
+    """Run a script's main in this process: (its return value, its stdout)."""
+    capsys.readouterr()
+    returned = script(name).main(list(args))
+    return returned, capsys.readouterr().out
 
 
 def load(folder, name):
@@ -41,31 +61,131 @@ def common_outputs(folder):
     assert load(folder, "config.json")["model"] == GRIPPER
     env = load(folder, "env.json")
     assert env["packages"]["jax"] and env["devices"]
+    assert env["forward_backend"] == "mujoco"  # no GPU here: C MuJoCo threads
     return load(folder, "metrics.json")
 
 
-@pytest.mark.parametrize("script", SCRIPTS)
-def test_help(script, capsys, monkeypatch):
+@pytest.mark.parametrize("name", SCRIPTS)
+def test_help(name, capsys):
     """Every script's parser, in-process (no interpreter start, no JAX backend)."""
-    monkeypatch.syspath_prepend(os.path.join(ROOT, "experiments"))  # their `import _common`
-    spec = importlib.util.spec_from_file_location(
-        f"experiment_{script}", os.path.join(ROOT, "experiments", f"{script}.py")
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
     with pytest.raises(SystemExit) as exit_info:
-        module.main(["--help"])
+        script(name).main(["--help"])
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
     assert "--quick" in out and "--out" in out
+
+
+# ---------------------------------------------------------------- tuning
+
+
+COMPILES = []  # fun_name of every XLA compile while this module runs
+
+
+def _count_compiles(event, duration, **metadata):
+    if event == "/jax/core/compile/backend_compile_duration":
+        COMPILES.append(metadata.get("fun_name"))
+
+
+@pytest.fixture(scope="module")
+def tuning():
+    """The scripts' own objective (the same object: _common.setup's cache) and a start."""
+    import _common
+
+    jax.monitoring.register_event_duration_secs_listener(_count_compiles)
+
+    args = argparse.Namespace(
+        model=GRIPPER, lift_height=None, durations=[0.1, 0.1], hold=0.05, backend="auto"
+    )
+    _, task, objective = _common.setup(args)
+    return objective, (task.durations[None], task.accels[None])
+
+
+@pytest.fixture(scope="module")
+def tuned(tuning):
+    objective, start = tuning
+    return tune(
+        objective, *start, steps=6, learning_rate=0.1, init_noise=0.3, seed=1, progress=False
+    )
+
+
+def test_tuning_lowers_the_cost_and_stays_feasible(tuned):
+    history = tuned.history
+    assert history["total"].shape == (6, 1)
+    for name in ("total", *mjx_hand.TERMS, "grad_norm"):
+        assert np.all(np.isfinite(history[name])), name
+    assert np.all(history["feasible"]) and not np.any(history["diverged"])
+    assert np.all(tuned.total < history["total"][0])  # improved on its start
+    np.testing.assert_array_equal(tuned.total, np.min(history["total"], axis=0))
+    assert np.all(history["grad_norm"] > 0) and np.all(history["grad_norm"] < 1e4)
+    assert tuned.rollouts == 6 and tuned.steps == 6
+    # The returned best setting is a valid plan.
+    assert np.all(lspb_jax.plan(tuned.points, tuned.durations, tuned.accels).feasible)
+
+
+def test_tuning_is_reproducible_and_resumes_exactly(tuning, tuned, tmp_path):
+    objective, start = tuning
+    path = str(tmp_path / "tune.npz")
+    kwargs = dict(learning_rate=0.1, init_noise=0.3, seed=1, progress=False, checkpoint=path)
+    first = tune(objective, *start, steps=3, checkpoint_every=1, **kwargs)
+    assert first.steps == 3 and os.path.exists(path)
+    resumed = tune(objective, *start, steps=6, **kwargs)
+    assert resumed.steps == 6
+    # Same iterates as the uninterrupted run: same seed, same optimizer state.
+    for name, values in tuned.history.items():
+        np.testing.assert_array_equal(resumed.history[name], values, err_msg=name)
+    np.testing.assert_array_equal(resumed.accels, tuned.accels)
+    # Another seed starts elsewhere; a checkpoint from another configuration is refused.
+    with pytest.raises(ValueError, match=r"different tuning configuration \(differs in: seed\)"):
+        tune(objective, *start, steps=6, **{**kwargs, "seed": 2})
+    with pytest.raises(FileExistsError):
+        tune(objective, *start, steps=6, **kwargs, resume=False)
+    with np.load(path) as f:
+        assert not any(f[key].dtype == object for key in f.files)  # no pickles
+
+
+def test_early_stopping_and_one_compiled_step(tuning):
+    objective, start = tuning
+    # Requiring a 100% improvement: nothing after step 0 counts, so patience 2 stops at step 3.
+    kwargs = dict(learning_rate=0.05, init_noise=0.3, seed=1, progress=False)
+    result = tune(objective, *start, steps=20, patience=2, min_delta=1.0, **kwargs)
+    assert result.stopped_early and result.steps == 3
+    # The best iterate is still tracked (any improvement counts for it).
+    np.testing.assert_array_equal(result.total, np.min(result.history["total"], axis=0))
+    # Every run of this module so far, at learning rates 0.1 and 0.05, resumed or not,
+    # compiled the tuning step once.
+    assert COMPILES.count("jit(step)") == 1, COMPILES
+
+
+def test_bad_tuning_arguments(tuning):
+    objective, (durations, accels) = tuning
+    with pytest.raises(ValueError, match="beyond the objective's max_duration"):
+        tune(objective, durations, accels, duration_range=(0.5, 10.0), steps=1)
+    with pytest.raises(ValueError, match="nothing to tune"):
+        tune(objective, durations, accels, tune_accels=False, tune_durations=False)
+    with pytest.raises(ValueError, match=r"accels \(1, 2\) and points"):
+        tune(objective, durations, accels[:, 0, :2])
+    bad = accels.copy()
+    bad[0, 1, 2] = 1e-3
+    with pytest.raises(ValueError, match=r"accels\[0, 1, 2\] = 0.001 is below the minimum"):
+        tune(objective, durations, bad)
+    with pytest.raises(ValueError, match="the batch B = 1 is not a multiple of the 3 devices"):
+        tune(objective, durations, accels, devices=[jax.devices()[0]] * 3)
+    with pytest.raises(ValueError, match="clip_norm = 0.0 must be positive"):
+        tune(objective, durations, accels, clip_norm=0.0)
+
+
+# ---------------------------------------------------------------- the scripts
 
 
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory):
     """sweep_accelerations --grid 2, run once: (its arguments, folder, stdout)."""
     out = tmp_path_factory.mktemp("sweep")
-    args = ["--model", GRIPPER, "--grid", "2", "--out", str(out), "--name", "a"]
-    return args, out / "a", run("sweep_accelerations", *args).stdout
+    args = [*SHORT, "--grid", "2", "--out", str(out), "--name", "a"]
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):  # capsys is function-scoped
+        script("sweep_accelerations").main(args)
+    return args, out / "a", text.getvalue()
 
 
 def test_sweep_accelerations(swept):
@@ -86,14 +206,14 @@ def test_sweep_accelerations(swept):
     for png in ("heatmap.png", "best_worst.png"):
         assert (folder / png).stat().st_size > 10_000
     # An existing results folder is refused and left alone.
-    again = run("sweep_accelerations", *args, check=False)
-    assert again.returncode != 0 and f"results folder {folder} exists" in again.stderr
+    with pytest.raises(SystemExit, match=f"results folder {folder} exists"):
+        script("sweep_accelerations").main(args)
     assert len((folder / "sweep.csv").read_text().strip().splitlines()) == 5
 
 
-def test_tune_timing(tmp_path):
-    args = ["--model", GRIPPER, "--steps", "2", "--starts", "0", "--sweep-grid", "2"]
-    run("tune_timing", *args, "--out", str(tmp_path), "--name", "t")
+def test_tune_timing(tmp_path, capsys):
+    args = [*SHORT, "--steps", "2", "--starts", "0", "--sweep-grid", "2"]
+    run("tune_timing", *args, "--out", str(tmp_path), "--name", "t", capsys=capsys)
     folder = tmp_path / "t"
     metrics = common_outputs(folder)
     assert metrics["steps"] == 2 and metrics["rollouts"] == 2 and metrics["all_iterates_feasible"]
@@ -110,9 +230,9 @@ def test_tune_timing(tmp_path):
         assert int(f["step"]) == 2
 
 
-def test_compare_methods(tmp_path, swept):
-    args = ["--model", GRIPPER, "--budget", "4", "--population", "4"]
-    table = run("compare_methods", *args, "--out", str(tmp_path), "--name", "c").stdout
+def test_compare_methods(tmp_path, swept, capsys):
+    args = [*SHORT, "--budget", "4", "--population", "4"]
+    _, table = run("compare_methods", *args, "--out", str(tmp_path), "--name", "c", capsys=capsys)
     metrics = common_outputs(tmp_path / "c")
     for method in ("grid", "random", "cem", "gradient"):
         assert metrics[method]["rollouts"] == 4, method
@@ -128,3 +248,5 @@ def test_compare_methods(tmp_path, swept):
     with np.load(swept[1] / "arrays.npz") as f:
         np.testing.assert_allclose(np.sort(curves["grid_cost"]), np.sort(f["total"]), rtol=1e-5)
     assert (tmp_path / "c" / "cost_vs_rollouts.png").stat().st_size > 10_000
+    # The two scripts tuned with the tests' compiled step: still one compile of it.
+    assert COMPILES.count("jit(step)") == 1, COMPILES

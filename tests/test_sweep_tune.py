@@ -1,7 +1,8 @@
-"""Sweeps and gradient tuning on the two-finger test gripper (small batches and horizons).
+"""Sweeps on the two-finger test gripper (small batches and horizons), on both backends.
 
-The objective, sweep and tuning programs are compiled once per module; the
-sharding test runs in a subprocess with four forced host devices.
+The objective's MJX program is compiled once per module (batch 4); the sharding
+test runs in a subprocess with four forced host devices. Gradient tuning is
+tested in tests/test_experiments.py, beside the scripts that share its program.
 """
 
 import json
@@ -10,7 +11,6 @@ import subprocess
 import sys
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -18,7 +18,6 @@ import mjx_hand
 from mjx_hand.objective import Objective
 from mjx_hand.sweep import Axis, sample_unit, settings, sweep
 from mjx_hand.tune import tune
-from tests.conftest import x64_enabled
 
 pytestmark = pytest.mark.timeout(1500)
 
@@ -274,155 +273,6 @@ def test_objective_backend_is_checked_and_tune_refuses_mujoco(setup):
         ValueError, match=r"tune needs gradients, and the objective's backend is 'mujoco'"
     ):
         tune(cpu, task.durations[None], task.accels[None], steps=1, progress=False)
-
-
-# ---------------------------------------------------------------- tuning
-
-
-@pytest.fixture(scope="module")
-def tuning(setup):
-    hand, task, _ = setup
-    objective = Objective.create(hand, task, hold=0.05)
-    B = 2
-    start = (np.repeat(task.durations[None], B, 0), np.repeat(task.accels[None], B, 0))
-    return objective, start
-
-
-@pytest.fixture(scope="module")
-def tuned(tuning):
-    objective, start = tuning
-    return tune(
-        objective, *start, steps=6, learning_rate=0.1, init_noise=0.3, seed=1, progress=False
-    )
-
-
-def test_tuning_lowers_the_cost_and_stays_feasible(tuned):
-    history = tuned.history
-    assert history["total"].shape == (6, 2)
-    for name in ("total", *mjx_hand.TERMS, "grad_norm"):
-        assert np.all(np.isfinite(history[name])), name
-    assert np.all(history["feasible"]) and not np.any(history["diverged"])
-    assert np.all(tuned.total < history["total"][0])  # each element improved on its start
-    np.testing.assert_array_equal(tuned.total, np.min(history["total"], axis=0))
-    assert np.all(history["grad_norm"] > 0) and np.all(history["grad_norm"] < 1e4)
-    assert tuned.rollouts == 12 and tuned.steps == 6
-    # The returned best setting is a valid plan with the recorded cost.
-    import lspb_jax
-
-    assert np.all(lspb_jax.plan(tuned.points, tuned.durations, tuned.accels).feasible)
-
-
-def test_tuning_is_reproducible_and_resumes_exactly(tuning, tuned, tmp_path):
-    objective, start = tuning
-    path = str(tmp_path / "tune.npz")
-    kwargs = dict(learning_rate=0.1, init_noise=0.3, seed=1, progress=False, checkpoint=path)
-    first = tune(objective, *start, steps=3, checkpoint_every=1, **kwargs)
-    assert first.steps == 3 and os.path.exists(path)
-    resumed = tune(objective, *start, steps=6, **kwargs)
-    assert resumed.steps == 6
-    # Same iterates as the uninterrupted run: same seed, same optimizer state.
-    for name, values in tuned.history.items():
-        np.testing.assert_array_equal(resumed.history[name], values, err_msg=name)
-    np.testing.assert_array_equal(resumed.accels, tuned.accels)
-    # Another seed starts elsewhere; a checkpoint from another configuration is refused.
-    with pytest.raises(ValueError, match=r"different tuning configuration \(differs in: seed\)"):
-        tune(objective, *start, steps=6, **{**kwargs, "seed": 2})
-    with pytest.raises(FileExistsError):
-        tune(objective, *start, steps=6, **kwargs, resume=False)
-    with np.load(path) as f:
-        assert not any(f[key].dtype == object for key in f.files)  # no pickles
-
-
-def test_early_stopping(tuning):
-    objective, start = tuning
-    # Requiring a 100% improvement: nothing after step 0 counts, so patience 2 stops at step 3.
-    kwargs = dict(learning_rate=0.1, init_noise=0.3, seed=1, progress=False)
-    result = tune(objective, *start, steps=20, patience=2, min_delta=1.0, **kwargs)
-    assert result.stopped_early and result.steps == 3
-    # The best iterate is still tracked (any improvement counts for it).
-    np.testing.assert_array_equal(result.total, np.min(result.history["total"], axis=0))
-
-
-def test_bad_tuning_arguments(tuning):
-    objective, (durations, accels) = tuning
-    with pytest.raises(ValueError, match="beyond the objective's max_duration"):
-        tune(objective, durations, accels, duration_range=(0.5, 10.0), steps=1)
-    with pytest.raises(ValueError, match="nothing to tune"):
-        tune(objective, durations, accels, tune_accels=False, tune_durations=False)
-    with pytest.raises(ValueError, match=r"accels \(2, 2\) and points"):
-        tune(objective, durations, accels[:, 0, :2])
-    bad = accels.copy()
-    bad[0, 1, 2] = 1e-3
-    with pytest.raises(ValueError, match=r"accels\[0, 1, 2\] = 0.001 is below the minimum"):
-        tune(objective, durations, bad)
-    with pytest.raises(ValueError, match="not a multiple of the 3 devices"):
-        tune(objective, durations, accels, devices=[jax.devices()[0]] * 3)
-
-
-# ---------------------------------------------------------------- honest gradients
-
-
-def test_rollout_cost_gradient_matches_finite_differences(capsys):
-    """Autodiff of the full rollout grasp cost against central differences, float64,
-    through the parametrization tune optimizes (accelerations from ``theta`` by
-    ``lspb_jax.accels_from_params``, which also depends on the durations).
-
-    Checked: both durations, the two ``theta`` entries and the interior via-point
-    coordinate with the largest gradients. One compiled value_and_grad serves the
-    gradient and the differences. Measured on the 2-core CPU (2026-12-16, XLA -O0):
-    relative differences 0.49% and 0.91% (durations), 1e-7 (theta), 5e-8 (points);
-    the physics (contacts, a 4-iteration solver) is only piecewise smooth.
-    """
-    import lspb_jax
-
-    with x64_enabled():
-        hand = mjx_hand.Hand.load(GRIPPER)
-        task = mjx_hand.default_task(hand, durations=(0.1, 0.1))
-        objective = Objective.create(hand, task, hold=0.05)
-        durations = jnp.asarray(task.durations, jnp.float64)[None]
-        points = jnp.asarray(objective.points, jnp.float64)[None]
-        accels = jnp.asarray(task.accels, jnp.float64)[None] * 1.3
-        theta = lspb_jax.accels_to_params(points, durations, accels)
-        args = [durations, theta, points]
-
-        def total(durations, theta, points):
-            accels = lspb_jax.accels_from_params(points, durations, theta)
-            return jnp.sum(objective.evaluate(durations, accels, points).cost.total)
-
-        value_and_grad = jax.jit(jax.value_and_grad(total, argnums=(0, 1, 2)))
-        _, grads = value_and_grad(*args)
-        theta_order = np.argsort(-np.abs(np.asarray(grads[1])).reshape(-1))[:2]
-        point_grad = np.abs(np.asarray(grads[2]))
-        point_grad[:, [0, -1]] = 0.0  # the interior point
-        checks = [(0, (0, 0)), (0, (0, 1))]
-        checks += [(1, np.unravel_index(i, theta.shape)) for i in theta_order]
-        checks.append((2, np.unravel_index(np.argmax(point_grad), points.shape)))
-        rows = []
-        for arg, index in checks:
-            index = tuple(int(i) for i in index)
-            x = args[arg]
-            h = 1e-6 * max(abs(float(x[index])), 1.0)
-            plus, minus = list(args), list(args)
-            plus[arg], minus[arg] = x.at[index].add(h), x.at[index].add(-h)
-            fd = (float(value_and_grad(*plus)[0]) - float(value_and_grad(*minus)[0])) / (2 * h)
-            name = ("durations", "theta", "points")[arg]
-            rows.append((f"{name}{list(index)}", float(grads[arg][index]), fd))
-        # A plan too long for the rollout (3x the task's, over max_duration = 1.5x): the
-        # penalty, with a zero gradient, from the same compiled program.
-        penalty, zero = value_and_grad(3.0 * durations, theta, points)
-        assert float(penalty) == objective.infeasible_penalty
-        for g in zero:
-            np.testing.assert_array_equal(g, 0.0)
-    with capsys.disabled():
-        for name, g, fd in rows:
-            print(
-                f"\n  d cost / d {name}: autodiff {g:.6e}, "
-                f"central FD {fd:.6e}, relative difference {abs(g - fd) / abs(fd):.2e}"
-            )
-    for name, g, fd in rows:
-        assert np.isfinite(g) and abs(fd) > 1e-8, name
-        # Measured at XLA -O0 (2026-12-16): durations 0.49% and 0.91%, theta 1e-7, points 5e-8.
-        np.testing.assert_allclose(g, fd, rtol=1.5e-2, err_msg=name)
 
 
 # ---------------------------------------------------------------- many devices
