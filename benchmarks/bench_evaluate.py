@@ -2,11 +2,11 @@
 
 Joint-samples per second (q, qd, qdd written, float32) for J = 12, n = 5,
 T = 1000: the jitted JAX evaluate, the vectorized NumPy evaluator of the same
-table (benchmarks/numpy_lspb.py), the loop NumPy reference of tests/ (timed on
+table (benchmarks/numpy_lspb.py), the loop NumPy reference (benchmarks/reference.py, the one tests/ check against; timed on
 a small batch only: it is slow by design), and the memory floor (NumPy
 writing three output arrays). Compile time is reported separately.
 
-    python benchmarks/bench_evaluate.py [--batch 4096] [--repeats 5] [--smoke]
+    python -m benchmarks.bench_evaluate [--batch 4096] [--repeats 5] [--smoke]
 """
 
 from __future__ import annotations
@@ -14,29 +14,14 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import sys
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-sys.path.insert(0, os.path.dirname(__file__))
-
-import numpy_lspb  # noqa: E402
-import reference  # noqa: E402
-
-import lspb_jax  # noqa: E402
-
-
-def best_time(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
+import lspb_jax
+from benchmarks import numpy_lspb, reference
+from benchmarks.timing import best_time, compiled
 
 
 def make_plan(batch, n, joints, seed=0):
@@ -64,18 +49,15 @@ def main(argv=None):
     t = np.linspace(0.0, float(np.max(planned.duration)), T, dtype=np.float32)
     joint_samples = B * T * J
 
-    evaluate = jax.jit(lspb_jax.evaluate)
-    start = time.perf_counter()
-    compiled = evaluate.lower(planned, jnp.asarray(t)).compile()
-    compile_s = time.perf_counter() - start
     t_dev = jnp.asarray(t)
-    jax.block_until_ready(compiled(planned, t_dev))
-    jax_s = best_time(lambda: jax.block_until_ready(compiled(planned, t_dev)), args.repeats)
+    executable, lower_s, compile_s = compiled(lspb_jax.evaluate, planned, t_dev)
+    compile_s += lower_s
+    jax_s = best_time(lambda: executable(planned, t_dev), args.repeats)
 
     tab = numpy_lspb.table(planned)
     numpy_out = numpy_lspb.evaluate(tab, t)
-    numpy_s = best_time(lambda: numpy_lspb.evaluate(tab, t), max(1, args.repeats // 2))
-    jax_out = compiled(planned, t_dev)
+    numpy_s = best_time(lambda: numpy_lspb.evaluate(tab, t), max(1, args.repeats // 2), warmup=0)
+    jax_out = executable(planned, t_dev)
     agree = max(
         float(np.max(np.abs(np.asarray(a) - b)))
         for a, b in zip(jax_out[:2], numpy_out[:2], strict=True)
@@ -85,12 +67,12 @@ def main(argv=None):
         for _ in range(3):
             np.empty((B, T, J), np.float32).fill(1.0)
 
-    fill_s = best_time(fill, args.repeats)
+    fill_s = best_time(fill, args.repeats, warmup=0)
 
     small_b, small_t = 2, 100
     ref, pts = reference.plan(points[:small_b], durations[:small_b], accels[:small_b])
     t_small = np.linspace(0.0, float(np.max(planned.duration)), small_t)
-    loop_s = best_time(lambda: reference.evaluate(ref, pts, t_small), 1)
+    loop_s = best_time(lambda: reference.evaluate(ref, pts, t_small), 1, warmup=0)
     loop_rate = small_b * small_t * J / loop_s
 
     rate = joint_samples / jax_s
@@ -109,7 +91,7 @@ def main(argv=None):
         f"{numpy_s / jax_s:.1f}x slower |"
     )
     print(
-        f"| loop NumPy reference (tests/, B={small_b}, T={small_t}) | - | {loop_rate / 1e6:.3f} M | "
+        f"| loop NumPy reference (benchmarks/reference.py, B={small_b}, T={small_t}) | - | {loop_rate / 1e6:.3f} M | "
         f"{rate / loop_rate:.0f}x slower |"
     )
     print(

@@ -9,6 +9,14 @@ velocity and acceleration. Written as a chain of selects over the ``S``
 segments (a static Python loop), it fuses into one elementwise kernel: O(S)
 arithmetic per sample, which for hand-sized ``n`` is cheaper than locating the
 segment and gathering its coefficients.
+
+On a CUDA GPU, when the whole batch shares one time grid ``t`` (T,), the
+same computation runs as one Pallas kernel (:mod:`lspb_jax.evaluate_kernel`)
+that visits only the segments each block of samples can meet; its values are
+the pure-JAX path's, and its derivatives are the pure-JAX path's by
+construction (a ``jax.custom_jvp`` whose tangents come from that path, so
+``grad`` runs the pure-JAX backward). The pure-JAX path below stays the
+reference and the path on every other backend.
 """
 
 from __future__ import annotations
@@ -18,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from lspb_jax import _validate
+from lspb_jax import _validate, evaluate_kernel
 from lspb_jax.sample import Sample
 from lspb_jax.types import Plan
 
@@ -57,7 +65,25 @@ def evaluate(plan: Plan, t: ArrayLike) -> Sample:
         raise ValueError(
             f"t has batch dimensions {t.shape[:-1]} that do not broadcast with the plan's {batch}"
         ) from None
+    if evaluate_kernel.supported(plan, t):
+        return _evaluate_on_grid(plan, t)
     return _evaluate(plan, t)
+
+
+@jax.custom_jvp
+def _evaluate_on_grid(plan: Plan, t: jax.Array) -> Sample:
+    """One shared grid: the Pallas kernel when lowered for CUDA, else the pure-JAX path."""
+    return jax.lax.platform_dependent(
+        plan, t, cuda=evaluate_kernel.evaluate_kernel, default=_evaluate
+    )
+
+
+@_evaluate_on_grid.defjvp
+def _evaluate_on_grid_jvp(primals, tangents):
+    # Values from the kernel, derivatives from the pure-JAX path (whose
+    # transpose is then the backward pass of jax.grad).
+    _, tangents_out = jax.jvp(_evaluate, primals, tangents)
+    return _evaluate_on_grid(*primals), tangents_out
 
 
 @jax.jit
