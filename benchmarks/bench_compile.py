@@ -12,7 +12,7 @@ differentiable rollout with respect to the blend accelerations (remat on).
 The persistent compilation cache is switched off unless ``--allow-cache``
 (``--smoke`` allows it): a cache hit is not a compile.
 
-    python benchmarks/bench_compile.py [--rollout-batch 4] [--steps 200] [--smoke]
+    python -m benchmarks.bench_compile [--rollout-batch 4] [--steps 200] [--smoke]
 """
 
 from __future__ import annotations
@@ -20,38 +20,28 @@ from __future__ import annotations
 import argparse
 import datetime
 import os
-import sys
-import time
 import warnings
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(__file__))
-import bench_evaluate  # noqa: E402
-
-import lspb_jax  # noqa: E402
-import mjx_hand  # noqa: E402
-from lspb_jax.realtime import advance  # noqa: E402
+import lspb_jax
+import mjx_hand
+from benchmarks import bench_evaluate
+from benchmarks.timing import best_time, compiled
+from lspb_jax.realtime import advance
 
 
 def compile_times(fn, *args):
-    """(lower [s], compile [s], run [s]) of jax.jit(fn) at args."""
+    """(lower [s], compile [s], run [s]) of jax.jit(fn) at args: one run, no warm-up."""
     jitted = jax.jit(fn)
-    start = time.perf_counter()
-    lowered = jitted.lower(*args)
-    lower_s = time.perf_counter() - start
-    start = time.perf_counter()
-    compiled = lowered.compile()
-    compile_s = time.perf_counter() - start
-    start = time.perf_counter()
+    executable, lower_s, compile_s = compiled(jitted, *args)
     try:
-        jax.block_until_ready(compiled(*args))
+        run_s = best_time(lambda: executable(*args), 1, warmup=0)
     except TypeError:  # jax 0.9.2 AOT with hoisted constants: the jit reuses the compilation
-        start = time.perf_counter()
-        jax.block_until_ready(jitted(*args))
-    return lower_s, compile_s, time.perf_counter() - start
+        run_s = best_time(lambda: jitted(*args), 1, warmup=0)
+    return lower_s, compile_s, run_s
 
 
 def main(argv=None):

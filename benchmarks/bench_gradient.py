@@ -1,13 +1,17 @@
 """Cost of the gradient through MJX rollouts: value_and_grad vs forward, with and without remat.
 
-The objective is the batch sum of ``mjx_hand.grasp_cost(...).total`` of
-``mjx_hand.rollout(..., differentiable=True)`` of the default grasp plan
-(``mjx_hand.default_task``; the batch perturbs its blend accelerations,
-all feasible), with a static horizon of H physics steps and ``ctrl_dt`` =
-5 timesteps. For each horizon: the forward objective (jit), and
-``jax.value_and_grad`` of it with respect to the blend accelerations, with the
-rollout's rematerialization (``remat=``) on and off. The forward is compiled
-once per horizon (remat changes only the backward pass).
+The objective is ``mjx_hand.Objective`` on the default grasp
+(``mjx_hand.default_task``): the batch sum of its total cost, through
+``Objective.evaluate`` (plan, differentiable MJX rollout, ``grasp_cost``),
+with respect to the blend accelerations. For a horizon of H physics steps
+the objective's timing is scaled to fit: plans end by 0.6 H dt
+(``max_duration``), the hand settles for 0.2 H dt and holds for the rest
+(``Objective.num_steps`` == H is checked); the task's durations are scaled to
+0.95 ``max_duration`` and its blend accelerations by the inverse square of
+that factor (which keeps every joint feasible) times U(1, 1.5) per element.
+For each horizon: the forward objective (jit), and ``jax.value_and_grad`` of
+it with ``Objective(remat=True)`` and ``remat=False``. The forward is the
+same for both (remat changes only the backward pass).
 
 Memory: ``memory_analysis()`` of the compiled executable (argument + output +
 temp bytes), known before running, on any backend; on a GPU also the
@@ -18,7 +22,7 @@ limit) is compiled but not run; one that failed with too little memory at a
 shorter horizon is not compiled again. Errors from too little memory show as
 "out of memory".
 
-    python benchmarks/bench_gradient.py [--horizons 200,1000,2000] [--batch 64] [--smoke]
+    python -m benchmarks.bench_gradient [--horizons 200,1000] [--batch 64] [--smoke]
 """
 
 from __future__ import annotations
@@ -29,7 +33,6 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.95")  # before jax st
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402
-import time  # noqa: E402
 import warnings  # noqa: E402
 
 import jax  # noqa: E402
@@ -38,6 +41,7 @@ import numpy as np  # noqa: E402
 
 import lspb_jax  # noqa: E402
 import mjx_hand  # noqa: E402
+from benchmarks.timing import best_time, compiled  # noqa: E402
 
 
 def is_out_of_memory(error: BaseException) -> bool:
@@ -70,73 +74,69 @@ def gb(x) -> str:
     return "-" if x is None else f"{x / 1e9:.2f}"
 
 
-def make_inputs(hand, batch, seed=0):
-    task = mjx_hand.default_task(hand)
-    rng = np.random.default_rng(seed)
-    points = np.broadcast_to(task.points, (batch, *task.points.shape)).astype(np.float32)
-    durations = np.broadcast_to(task.durations, (batch, *task.durations.shape)).astype(np.float32)
-    # Larger blend accelerations than the task's stay feasible (shorter blends).
-    accels = (task.accels * rng.uniform(1.0, 1.5, (batch, *task.accels.shape))).astype(np.float32)
-    targets = np.broadcast_to(task.targets, (batch, *task.targets.shape)).astype(np.float32)
-    return jnp.asarray(points), jnp.asarray(durations), jnp.asarray(accels), jnp.asarray(targets)
-
-
-def objective_fn(hand, steps, remat, stride):
+def make_objective(hand, steps, remat):
+    """``mjx_hand.Objective`` on the default task, timed to roll out exactly ``steps`` physics steps."""
     horizon = steps * hand.timestep
-    ctrl_dt = 5 * hand.timestep
-
-    def objective(accels, points, durations, targets):
-        plan = lspb_jax.plan(points, durations, accels)
-        result = mjx_hand.rollout(
-            hand,
-            plan,
-            ctrl_dt=ctrl_dt,
-            horizon=horizon,
-            stride=stride,
-            differentiable=True,
-            remat=remat,
+    max_duration, settle = 0.6 * horizon, 0.2 * horizon
+    # A hair under the horizon, so that rounding cannot add a control tick.
+    hold = horizon - max_duration - settle - 1e-9
+    objective = mjx_hand.Objective.create(
+        hand, max_duration=max_duration, settle=settle, hold=hold, remat=remat, backend="mjx"
+    )
+    if objective.num_steps != steps:
+        raise ValueError(
+            f"{steps} steps cannot be rolled out at ctrl_dt {objective.ctrl_dt} s and stride "
+            f"{objective.stride} (the objective gives {objective.num_steps}); use a multiple of "
+            f"{int(round(objective.ctrl_dt / hand.timestep)) * objective.stride}"
         )
-        return jnp.sum(mjx_hand.grasp_cost(plan, result, targets).total)
-
     return objective
+
+
+def make_inputs(hand, objective, batch, seed=0):
+    """(durations (B, n-1), accels (B, n, J), points (B, n, J)) that fit ``objective``."""
+    task = mjx_hand.default_task(hand)
+    scale = 0.95 * objective.max_duration / float(np.sum(task.durations))
+    rng = np.random.default_rng(seed)
+    durations = np.broadcast_to(scale * task.durations, (batch, *task.durations.shape))
+    # Time scaled by s and accelerations by 1 / s^2 is the same trajectory in
+    # rescaled time: just as feasible. Larger accelerations stay feasible.
+    factors = rng.uniform(1.0, 1.5, (batch, *task.accels.shape))
+    accels = task.accels / scale**2 * factors
+    points = np.broadcast_to(objective.points, (batch, *objective.points.shape))
+    return tuple(jnp.asarray(x, jnp.float32) for x in (durations, accels, points))
+
+
+def total_cost(objective):
+    def total(accels, durations, points):
+        return jnp.sum(objective.evaluate(durations, accels, points).cost.total)
+
+    return total
 
 
 def measure(fn, args, limit, repeats, device):
     """dict: compile_s, predicted, run_s, peak, status; never raises for memory errors."""
     out = {"compile_s": None, "predicted": None, "run_s": None, "peak": None, "status": "ok"}
-    jitted = jax.jit(fn)
-    start = time.perf_counter()
     try:
-        compiled = jitted.lower(*args).compile()
+        executable, lower_s, compile_s = compiled(fn, *args)
     except Exception as error:  # noqa: BLE001 - report memory errors, re-raise others
         if not is_out_of_memory(error):
             raise
         out["status"] = "out of memory (compile)"
         return out
-    out["compile_s"] = time.perf_counter() - start
-    out["predicted"] = predicted_bytes(compiled)
+    out["compile_s"] = lower_s + compile_s
+    out["predicted"] = predicted_bytes(executable)
     if limit is not None and out["predicted"] is not None and out["predicted"] > limit:
         out["status"] = f"not run: predicted > {gb(limit)} GB"
         return out
     try:
-        call = compiled
-        try:
-            value = jax.block_until_ready(compiled(*args))
-        except TypeError:
-            # jax 0.9.2: an AOT executable whose jaxpr hoisted constants (the MJX
-            # model) may refuse its own arguments; the jitted function reuses the
-            # in-process lowering and compilation caches instead.
-            call = jitted
-            value = jax.block_until_ready(jitted(*args))
-        best = np.inf
-        for _ in range(repeats):
-            start = time.perf_counter()
-            value = jax.block_until_ready(call(*args))
-            best = min(best, time.perf_counter() - start)
-        out["run_s"] = best
-        leaves = jax.tree.leaves(value)
+        out["run_s"] = best_time(lambda: executable(*args), repeats, warmup=1)
+        leaves = jax.tree.leaves(executable(*args))
         if not all(bool(jnp.all(jnp.isfinite(x))) for x in leaves):
             out["status"] = "non-finite"
+        else:
+            grads = [x for x in leaves if x.ndim > 0]
+            if grads:
+                out["status"] = f"ok, max abs gradient {float(jnp.max(jnp.abs(grads[0]))):.2e}"
     except Exception as error:  # noqa: BLE001
         if not is_out_of_memory(error):
             raise
@@ -151,7 +151,6 @@ def main(argv=None):
         "--horizons", default="200,1000,2000", help="physics steps, comma-separated"
     )
     parser.add_argument("--batch", type=int, default=64)
-    parser.add_argument("--stride", type=int, default=10, help="ticks per recorded frame")
     parser.add_argument("--repeats", type=int, default=1, help="timed calls after a warm-up call")
     parser.add_argument(
         "--skip-run-above-bytes",
@@ -175,30 +174,35 @@ def main(argv=None):
         no_remat = []
     else:
         no_remat = [int(h) for h in args.no_remat.split(",")]
-    bad = [h for h in horizons if h % (5 * args.stride)]
-    if bad:
-        parser.error(f"horizons must be multiples of 5 substeps x stride {args.stride}: {bad}")
     warnings.simplefilter("ignore")
     device = jax.devices()[0]
     limit = args.skip_run_above_bytes
     limit = device_limit_bytes(device) if limit is None else int(limit)
     hand = mjx_hand.Hand.load()
-    points, durations, accels, targets = make_inputs(hand, batch)
-    rest = (points, durations, targets)
+    objectives = {
+        (steps, remat): make_objective(hand, steps, remat)
+        for steps in horizons
+        for remat in (True, False)
+    }
+    inputs = {steps: make_inputs(hand, objectives[steps, True], batch) for steps in horizons}
+    feasible = {}
+    for steps in horizons:
+        durations, accels, points = inputs[steps]
+        planned = jax.jit(lspb_jax.plan)(points, durations, accels)
+        ok = jnp.all(planned.feasible, axis=-1) & (
+            planned.duration <= objectives[steps, True].max_duration
+        )
+        feasible[steps] = int(jnp.sum(ok))
 
     results = {}
     # Remat first: the process peak (GPU) can only grow.
     for steps in horizons:
-        inputs = (accels, *rest)
-        results[steps, "forward"] = measure(
-            objective_fn(hand, steps, True, args.stride), inputs, limit, args.repeats, device
-        )
+        durations, accels, points = inputs[steps]
+        total = total_cost(objectives[steps, True])
+        args_ = (accels, durations, points)
+        results[steps, "forward"] = measure(total, args_, limit, args.repeats, device)
         results[steps, "remat"] = measure(
-            jax.value_and_grad(objective_fn(hand, steps, True, args.stride)),
-            inputs,
-            limit,
-            args.repeats,
-            device,
+            jax.value_and_grad(total), args_, limit, args.repeats, device
         )
     failed_at = None
     for steps in horizons:
@@ -209,9 +213,10 @@ def main(argv=None):
                 "status": f"not compiled: over the limit already at {failed_at} steps"
             }
             continue
+        durations, accels, points = inputs[steps]
         result = measure(
-            jax.value_and_grad(objective_fn(hand, steps, False, args.stride)),
-            (accels, *rest),
+            jax.value_and_grad(total_cost(objectives[steps, False])),
+            (accels, durations, points),
             limit,
             args.repeats,
             device,
@@ -222,9 +227,11 @@ def main(argv=None):
 
     today = datetime.date.today().isoformat()
     print(
-        f"# gradient through rollouts: default grasp, B={batch}, ctrl_dt {5 * hand.timestep} s "
-        f"(5 substeps), stride {args.stride} ticks, differentiable solver (iterations "
-        f"{hand.mj_model.opt.iterations}), float32"
+        f"# gradient through rollouts: mjx_hand.Objective on the default grasp, B={batch}, "
+        f"ctrl_dt {objectives[horizons[0], True].ctrl_dt} s, stride "
+        f"{objectives[horizons[0], True].stride} ticks, differentiable solver (iterations "
+        f"{hand.mj_model.opt.iterations}), float32; feasible elements: "
+        + ", ".join(f"{feasible[h]}/{batch} at {h} steps" for h in horizons)
     )
     print(
         f"# {device.device_kind} ({device.platform}), jax {jax.__version__}; {today}; "

@@ -11,7 +11,7 @@
 The per-trajectory peers are timed on a few trajectories (they are loops;
 their rate does not depend on the batch).
 
-    python benchmarks/bench_peers.py [--sizes 1,64,1024,16384] [--smoke]
+    python -m benchmarks.bench_peers [--sizes 1,64,1024,16384] [--smoke]
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import sys
 import time
 import warnings
 
@@ -27,20 +26,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(__file__))
-import bench_evaluate  # noqa: E402
-import numpy_lspb  # noqa: E402
-
-import lspb_jax  # noqa: E402
+import lspb_jax
+from benchmarks import bench_evaluate, numpy_lspb
+from benchmarks.timing import best_time
 
 
 def best(fn, repeats=6):
-    out = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        out = min(out, time.perf_counter() - start)
-    return out
+    """Best of ``repeats`` calls; the first call (compile) counts as one of them, as before."""
+    return best_time(fn, repeats, warmup=0)
 
 
 def rtb_rate(points, durations, samples, count):

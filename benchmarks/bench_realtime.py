@@ -5,23 +5,20 @@ Python, as a controller loop would (dispatch included); the amortized cost
 per tick inside ``lspb_jax.realtime_stream`` (one ``lax.scan``); and the
 dependency-free ``lspb_runtime.Generator`` stepping at 1 kHz.
 
-    python benchmarks/bench_realtime.py [--ticks 5000] [--smoke]
+    python -m benchmarks.bench_realtime [--ticks 5000] [--smoke]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
 import jax
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(__file__))
-import bench_evaluate  # noqa: E402
-
-import lspb_jax  # noqa: E402
+import lspb_jax
+from benchmarks import bench_evaluate
 
 
 def main(argv=None):

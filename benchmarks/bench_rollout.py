@@ -16,8 +16,10 @@ Physics steps per second (batch x steps / wall time), for each batch size, of:
 
 Compile time is reported separately (first call minus the best later one).
 
-    python benchmarks/bench_rollout.py [--batch 64 | --batches 256,1024,4096,16384]
-        [--steps 200] [--cpu-max-batch 4096] [--smoke]
+    python -m benchmarks.bench_rollout [--batch 64 | --batches 256,1024,4096,16384]
+        [--steps 200] [--cpu-max-batch 4096] [--paths ours,objective,raw,cpu] [--smoke]
+
+Each batch size's rows are printed as soon as they are measured.
 """
 
 from __future__ import annotations
@@ -26,7 +28,6 @@ import argparse
 import datetime
 import os
 import platform
-import time
 import warnings
 
 import jax
@@ -37,22 +38,10 @@ from mujoco import rollout as mj_rollout
 
 import lspb_jax
 import mjx_hand
+from benchmarks.timing import first_and_best as timed
 from mjx_hand.model import mjx
 
 CLOSED = np.array([0, 0, 0.51, 0.37, 0.28, 0.47, 0.34, 0.26, 0, 0.51, 0.37, 0.28], np.float32)
-
-
-def timed(fn, repeats):
-    """(first call [s], best of ``repeats`` later calls [s])."""
-    start = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - start
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        best = min(best, time.perf_counter() - start)
-    return first, best
 
 
 def make_plan_inputs(batch, seed=0):
@@ -108,8 +97,15 @@ def main(argv=None):
         "--cpu-max-batch", type=int, default=4096, help="largest batch run on CPU MuJoCo"
     )
     parser.add_argument("--nthread", type=int, default=os.cpu_count(), help="CPU MuJoCo threads")
+    parser.add_argument(
+        "--paths", default="ours,objective,raw,cpu", help="which of ours,objective,raw,cpu to run"
+    )
     parser.add_argument("--smoke", action="store_true", help="tiny sizes (CI)")
     args = parser.parse_args(argv)
+    paths = [p.strip() for p in args.paths.split(",")]
+    unknown = sorted(set(paths) - {"ours", "objective", "raw", "cpu"})
+    if unknown or "raw" not in paths:
+        parser.error(f"--paths: unknown {unknown}, or 'raw' (the baseline) missing: {args.paths}")
     batches = [int(b) for b in args.batches.split(",")] if args.batches else [args.batch]
     steps, repeats = args.steps, args.repeats
     if args.smoke:
@@ -125,8 +121,32 @@ def main(argv=None):
     cost_fn = jax.jit(
         lambda plan, result, targets: mjx_hand.grasp_cost(plan, result, targets).total
     )
-    pool = _Pool(args.nthread)
-    rows = []
+    device = jax.devices()[0]
+    today = datetime.date.today().isoformat()
+    print(
+        f"# rollout throughput, default hand (12 joints, sphere, solver iterations "
+        f"{hand.mj_model.opt.iterations}), {steps} physics steps (dt {hand.timestep}, 5 substeps/tick)"
+    )
+    print(
+        f"# MJX on {device.device_kind} ({device.platform}), jax {jax.__version__}, mujoco "
+        f"{mujoco.__version__}; CPU MuJoCo mujoco.rollout on {platform.machine()}, "
+        f"{args.nthread} threads ({os.cpu_count()} cores); {today}; best of {repeats} after the first call"
+    )
+    skipped = [B for B in batches if B > args.cpu_max_batch]
+    if skipped and "cpu" in paths:
+        print(
+            f"# CPU MuJoCo not run at B={','.join(map(str, skipped))} "
+            f"(above --cpu-max-batch {args.cpu_max_batch})"
+        )
+    print("| B | path | compile [s] | run [s] | M physics steps/s | vs raw MJX |")
+    print("|---|---|---|---|---|---|", flush=True)
+    names = {
+        "ours": "mjx_hand.rollout (generator + outputs)",
+        "objective": "plan + mjx_hand.rollout + grasp_cost",
+        "raw": "raw jit(scan(vmap(mjx.step)))",
+        "cpu": f"CPU MuJoCo mujoco.rollout, {args.nthread} threads",
+    }
+    pool = _Pool(args.nthread) if "cpu" in paths else None
     for B in batches:
         points, durations, accels = make_plan_inputs(B)
         plan = plan_fn(points, durations, accels)
@@ -140,6 +160,7 @@ def main(argv=None):
             result = mjx_hand.rollout(hand, plan, ctrl_dt=ctrl_dt, horizon=horizon, stride=10)
             return cost_fn(plan, result, tips)
 
+        results = {}
         with jax.numpy_rank_promotion("allow"):
             data = mjx.make_data(hand.model)
             data = data.replace(qpos=jnp.asarray(hand.qpos0))
@@ -156,44 +177,14 @@ def main(argv=None):
 
                 return jax.lax.scan(body, d, None, length=steps)[0].qpos
 
-            results = {
-                "ours": timed(ours, repeats),
-                "objective": timed(objective, repeats),
-                "raw": timed(lambda batch=batch: raw(hand.model, batch), repeats),
-            }
-        if B <= args.cpu_max_batch:
+            results["raw"] = timed(lambda batch=batch: raw(hand.model, batch), repeats)
+            if "ours" in paths:
+                results["ours"] = timed(ours, repeats)
+            if "objective" in paths:
+                results["objective"] = timed(objective, repeats)
+        if "cpu" in paths and B <= args.cpu_max_batch:
             run = cpu_rollout_runner(hand, B, steps, pool)
             results["cpu"] = timed(run, repeats)
-        rows.append((B, results))
-        del batch, plan
-    pool.close()
-
-    device = jax.devices()[0]
-    today = datetime.date.today().isoformat()
-    print(
-        f"# rollout throughput, default hand (12 joints, sphere, solver iterations "
-        f"{hand.mj_model.opt.iterations}), {steps} physics steps (dt {hand.timestep}, 5 substeps/tick)"
-    )
-    print(
-        f"# MJX on {device.device_kind} ({device.platform}), jax {jax.__version__}, mujoco "
-        f"{mujoco.__version__}; CPU MuJoCo mujoco.rollout on {platform.machine()}, "
-        f"{args.nthread} threads ({os.cpu_count()} cores); {today}; best of {repeats} after the first call"
-    )
-    skipped = [B for B, results in rows if "cpu" not in results]
-    if skipped:
-        print(
-            f"# CPU MuJoCo not run at B={','.join(map(str, skipped))} "
-            f"(above --cpu-max-batch {args.cpu_max_batch})"
-        )
-    print("| B | path | compile [s] | run [s] | M physics steps/s | vs raw MJX |")
-    print("|---|---|---|---|---|---|")
-    names = {
-        "ours": "mjx_hand.rollout (generator + outputs)",
-        "objective": "plan + mjx_hand.rollout + grasp_cost",
-        "raw": "raw jit(scan(vmap(mjx.step)))",
-        "cpu": f"CPU MuJoCo mujoco.rollout, {args.nthread} threads",
-    }
-    for B, results in rows:
         raw_rate = B * steps / results["raw"][1]
         for key in ("ours", "objective", "raw", "cpu"):
             if key not in results:
@@ -203,8 +194,12 @@ def main(argv=None):
             compile_s = "-" if key == "cpu" else f"{first - best:.1f}"
             print(
                 f"| {B} | {names[key]} | {compile_s} | {best:.4f} | {rate / 1e6:.4f} | "
-                f"{rate / raw_rate:.2f} |"
+                f"{rate / raw_rate:.2f} |",
+                flush=True,
             )
+        del batch, plan
+    if pool is not None:
+        pool.close()
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from jax import lax
 import lspb_jax
 from benchmarks.bench_evaluate import make_plan
 from benchmarks.timing import best_time, compiled
-from lspb_jax.evaluate import _evaluate as pure_jax_evaluate
+from lspb_jax.evaluate import select_chain as pure_jax_evaluate
 from lspb_jax.evaluate_kernel import evaluate_kernel
 
 VARIANTS = ((128, 4), (256, 4), (512, 4), (256, 8), (1024, 8))
@@ -43,7 +43,7 @@ def max_ulp(a: jax.Array, b: jax.Array) -> int:
     # Map the sign-magnitude bit patterns onto a monotone integer line (so -0 == +0).
     ia = jnp.where(ia < 0, jnp.int32(-(2**31)) - ia, ia)
     ib = jnp.where(ib < 0, jnp.int32(-(2**31)) - ib, ib)
-    return int(jnp.max(jnp.abs(ia.astype(jnp.int64) - ib) if jax.config.jax_enable_x64 else jnp.abs(ia - ib)))
+    return int(jnp.max(jnp.abs(ia - ib)))
 
 
 def main(argv=None):
@@ -72,10 +72,10 @@ def main(argv=None):
     del x
     print(f"# device copy x*1.0001 over {copy_size * 4 / 2**30:.3g} GiB: {copy_bw / 1e9:.0f} GB/s (read + write)")
     print(
-        "| B | path | compile [s] | run [ms] | write GB/s | fraction of fill | "
+        "| B | path | compile [s] | run [ms] | G joint-samples/s | write GB/s | fraction of fill | "
         "speed-up over pure-JAX | max ulp vs pure-JAX (q, qd, qdd) | max abs diff |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     T, n, J = args.samples, 5, 12
     for B in (int(s) for s in args.sizes.split(",")):
         planned = jax.device_put(lspb_jax.plan(*make_plan(B, n, J)))
@@ -88,7 +88,8 @@ def main(argv=None):
         def row(name, compile_s, run_s, ulp="-", diff="-", reference_s=None):
             speed = "-" if reference_s is None else f"{reference_s / run_s:.2f}x"
             print(
-                f"| {B} | {name} | {compile_s:.2f} | {run_s * 1e3:.3f} | {written / run_s / 1e9:.0f} | "
+                f"| {B} | {name} | {compile_s:.2f} | {run_s * 1e3:.3f} | {B * T * J / run_s / 1e9:.2f} | "
+                f"{written / run_s / 1e9:.0f} | "
                 f"{fill_s / run_s:.2f} | {speed} | {ulp} | {diff} |",
                 flush=True,
             )

@@ -25,27 +25,27 @@ Variants (all take the same ``Plan`` and a ``(T,)`` grid):
 * ``stacked``: diagnostic, not API-compatible: the library's arithmetic with
   q, qd, qdd stacked into one ``(3, B, T, J)`` output (one kernel).
 
-    python benchmarks/gpu_evaluate_variants.py [--sizes 16384,65536] [--variants a,b]
-    python benchmarks/gpu_evaluate_variants.py --sizes 64   # quick check on CPU
+    python -m benchmarks.gpu_evaluate_variants [--sizes 16384,65536] [--variants a,b]
+    python -m benchmarks.gpu_evaluate_variants --sizes 64   # quick check on CPU
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import re
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 
-sys.path.insert(0, os.path.dirname(__file__))
-import bench_evaluate  # noqa: E402
-from gpu_evaluate import timed  # noqa: E402
+import lspb_jax
+from benchmarks import bench_evaluate
+from benchmarks.timing import best_time
+from lspb_jax.sample import Sample
 
-import lspb_jax  # noqa: E402
-from lspb_jax.sample import Sample  # noqa: E402
+
+def timed(fn, *args, repeats=10):
+    return best_time(lambda: fn(*args), repeats)
 
 
 def _grid(plan, t):

@@ -7,8 +7,8 @@ path) and ``gpu_evaluate.py`` (joint-samples/s), one panel per file: the
 ``path`` column (a single line when there is none). Lines starting with ``#``
 become the panel's caption. Rows whose throughput is not a number are skipped.
 
-    python benchmarks/plot_throughput.py results/bench_rollout.md results/gpu_evaluate.md --out throughput.png
-    python benchmarks/plot_throughput.py --run [--smoke] --out throughput.png
+    python -m benchmarks.plot_throughput results/bench_rollout.md results/gpu_evaluate.md --out throughput.png
+    python -m benchmarks.plot_throughput --run [--smoke] --out throughput.png
 """
 
 from __future__ import annotations
@@ -115,7 +115,8 @@ def main(argv=None):
         for name in ("bench_rollout", "gpu_evaluate"):
             extra = ["--smoke"] if args.smoke else []
             result = subprocess.run(
-                [sys.executable, os.path.join(here, f"{name}.py"), *extra],
+                [sys.executable, "-m", f"benchmarks.{name}", *extra],
+                cwd=os.path.dirname(here),
                 capture_output=True,
                 text=True,
                 check=True,

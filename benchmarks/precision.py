@@ -4,22 +4,18 @@ Random 12-joint plans through 11 via points (10 segments of 1 s, |q| <= 1.5
 rad), sampled at 1 kHz; the same inputs planned and evaluated in float64
 (JAX with x64) are the reference.
 
-    python benchmarks/precision.py [--smoke]
+    python -m benchmarks.precision [--smoke]
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 
 import jax
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-import reference  # noqa: E402
-
-import lspb_jax  # noqa: E402
+import lspb_jax
+from benchmarks import reference
 
 
 def main(argv=None):

@@ -1,15 +1,24 @@
 """Run every benchmark, one subprocess each, and collect their tables.
 
-Writes each script's table to ``<out>/<name>.md``, all of them (with the
-date, host, git commit and the command lines) to ``<out>/ALL.md``, and the
-throughput plot (``plot_throughput.py`` over bench_rollout and gpu_evaluate)
-to ``<out>/throughput.png``. A script that fails, times out or lacks a
-dependency gets its error in its section; the others still run.
-``gpu_evaluate`` runs only when JAX sees an accelerator (checked in a
-subprocess, so this process never holds the GPU).
+Writes each part's table to ``<out>/<name>.md`` as soon as the part ends,
+and all of them so far (with the date, host, git commit and the command
+lines) to ``<out>/ALL.md`` after each part; after a CPU run also the
+throughput plot (``plot_throughput.py`` over bench_rollout and
+gpu_evaluate) to ``<out>/throughput.png``. A part that fails, times out or
+lacks a dependency gets its error in its section; the others still run.
+``<out>`` defaults to ``$OUT`` when that is set, else ``results/benchmarks``.
 
-    python benchmarks/run_all.py --smoke --out results/smoke
-    python benchmarks/run_all.py --gpu --out results/gpu [--only bench_rollout,bench_gradient]
+``--gpu`` runs the GPU rows instead (``GPU_PARTS``), each part sized to end
+within 4 minutes on one H100 (and stopped at ``--timeout``, default 240 s,
+keeping what it printed): the evaluate kernel against a fill and the pure-JAX
+path; rollouts at B = 256, 4096 and 16384 (raw MJX, ``mjx_hand.rollout`` and
+CPU ``mujoco.rollout`` on all the host's cores, in the same process); the
+gradient of ``mjx_hand.Objective`` at B = 4096 over 200 and over 1000 steps,
+remat on and off. ``gpu_evaluate`` runs in CPU mode only when JAX sees an
+accelerator (checked in a subprocess, so this process never holds the GPU).
+
+    python -m benchmarks.run_all --smoke --out results/smoke
+    python -m benchmarks.run_all --gpu [--only evaluate_kernel,rollout_16384]
 """
 
 from __future__ import annotations
@@ -26,24 +35,25 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 
-# name -> (arguments for the full CPU run, arguments for --gpu, modules it needs)
+# name -> (arguments for the full CPU run, modules it needs); the module is benchmarks.<name>
 SCRIPTS = {
-    "bench_evaluate": ([], ["--batch", "16384"], []),
-    "bench_peers": ([], [], ["ruckig", "roboticstoolbox"]),
-    "bench_realtime": ([], [], []),
-    "precision": ([], [], []),
-    "gpu_evaluate": ([], [], []),
-    "bench_rollout": (
-        ["--batches", "64,256"],
-        ["--batches", "256,1024,4096,16384", "--cpu-max-batch", "4096"],
-        ["mujoco"],
-    ),
-    "bench_gradient": (
-        ["--batch", "16", "--horizons", "200,1000"],
-        ["--batch", "4096", "--horizons", "200,1000,2000", "--no-remat", "200"],
-        ["mujoco"],
-    ),
-    "bench_compile": ([], ["--no-differentiable-forward"], ["mujoco"]),
+    "bench_evaluate": ([], []),
+    "bench_peers": ([], ["ruckig", "roboticstoolbox"]),
+    "bench_realtime": ([], []),
+    "precision": ([], []),
+    "gpu_evaluate": ([], []),
+    "bench_rollout": (["--batches", "64,256"], ["mujoco"]),
+    "bench_gradient": (["--batch", "16", "--horizons", "200,1000"], ["mujoco"]),
+    "bench_compile": ([], ["mujoco"]),
+}
+ROLLOUT = ["--steps", "200", "--paths", "ours,raw,cpu", "--cpu-max-batch", "16384"]
+# name -> (module, arguments, modules it needs): the --gpu parts, in order.
+GPU_PARTS = {
+    "evaluate_kernel": ("gpu_evaluate", ["--sizes", "16384,65536"], []),
+    "rollout_256_4096": ("bench_rollout", ["--batches", "256,4096", *ROLLOUT], ["mujoco"]),
+    "rollout_16384": ("bench_rollout", ["--batches", "16384", *ROLLOUT], ["mujoco"]),
+    "gradient_200": ("bench_gradient", ["--batch", "4096", "--horizons", "200"], ["mujoco"]),
+    "gradient_1000": ("bench_gradient", ["--batch", "4096", "--horizons", "1000"], ["mujoco"]),
 }
 THROUGHPUT = ("bench_rollout", "gpu_evaluate")
 
@@ -68,20 +78,33 @@ def clean(text: str) -> str:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--smoke", action="store_true", help="every script with --smoke")
-    parser.add_argument("--gpu", action="store_true", help="GPU sizes")
-    parser.add_argument("--only", default=None, help="comma-separated script names")
-    parser.add_argument("--out", default=os.path.join(ROOT, "results", "benchmarks"))
-    parser.add_argument("--timeout", type=float, default=None, help="seconds per script")
+    parser.add_argument("--gpu", action="store_true", help="the GPU parts (GPU_PARTS)")
+    parser.add_argument("--only", default=None, help="comma-separated part names")
     parser.add_argument(
-        "--extra", action="append", default=[], help="NAME=ARGS: more arguments for one script"
+        "--out", default=os.environ.get("OUT") or os.path.join(ROOT, "results", "benchmarks")
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=None, help="seconds per part (default 240 with --gpu)"
+    )
+    parser.add_argument(
+        "--extra", action="append", default=[], help="NAME=ARGS: more arguments for one part"
     )
     args = parser.parse_args(argv)
-    names = list(SCRIPTS)
+    if args.gpu:
+        parts = {name: (module, list(a), needs) for name, (module, a, needs) in GPU_PARTS.items()}
+        if args.timeout is None:
+            args.timeout = 240.0
+    else:
+        parts = {
+            name: (name, [] if args.smoke else list(a), needs)
+            for name, (a, needs) in SCRIPTS.items()
+        }
+    names = list(parts)
     if args.only:
         names = [n.strip() for n in args.only.split(",")]
-        unknown = sorted(set(names) - set(SCRIPTS))
+        unknown = sorted(set(names) - set(parts))
         if unknown:
-            parser.error(f"unknown scripts {unknown}; the scripts are {list(SCRIPTS)}")
+            parser.error(f"unknown parts {unknown}; the parts are {list(parts)}")
     extra = {}
     for item in args.extra:
         name, _, rest = item.partition("=")
@@ -97,19 +120,30 @@ def main(argv=None):
     ).stdout.strip()
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (ROOT, env.get("PYTHONPATH")) if p)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    mode = "smoke" if args.smoke else ("gpu" if args.gpu else "full (CPU sizes)")
     sections = []
     start_all = time.perf_counter()
+
+    def write_all(note=""):
+        header = (
+            f"# Benchmarks, {mode} sizes\n\n{datetime.datetime.now().isoformat(timespec='seconds')}, "
+            f"{platform.node()} ({platform.machine()}, {os.cpu_count()} cores), JAX backend {backend}, "
+            f"commit {commit or '?'}; {time.perf_counter() - start_all:.0f} s in all. {note}\n"
+        )
+        with open(os.path.join(args.out, "ALL.md"), "w") as f:
+            f.write(header + "\n" + "\n".join(sections))
+        return header
+
     for name in names:
-        full, gpu, needs = SCRIPTS[name]
-        command = [sys.executable, os.path.join("benchmarks", f"{name}.py")]
+        module, arguments, needs = parts[name]
+        command = [sys.executable, "-m", f"benchmarks.{module}"]
         if args.smoke:
             command.append("--smoke")
-        else:
-            command += gpu if args.gpu else full
-        command += extra.get(name, [])
+        command += arguments + extra.get(name, [])
         shown = " ".join(["python", *command[1:]])
         missing = [m for m in needs if importlib.util.find_spec(m) is None]
-        if name == "gpu_evaluate" and backend in ("cpu", "unknown") and not args.only:
+        if module == "gpu_evaluate" and backend in ("cpu", "unknown") and not (args.only or args.smoke):
             text = f"skipped: no accelerator (JAX backend {backend})"
         elif missing:
             text = f"skipped: {', '.join(missing)} not installed"
@@ -131,13 +165,14 @@ def main(argv=None):
                     tail = "\n".join(result.stderr.strip().splitlines()[-15:])
                     text += f"\n\nFAILED (exit {result.returncode}):\n```\n{tail}\n```"
             except subprocess.TimeoutExpired as error:
-                partial = error.stdout.decode() if isinstance(error.stdout, bytes) else ""
-                text = clean(partial).strip() + f"\n\nTIMED OUT after {args.timeout} s"
+                partial = error.stdout.decode() if isinstance(error.stdout, bytes) else (error.stdout or "")
+                text = clean(partial).strip() + f"\n\nTIMED OUT after {args.timeout:.0f} s"
             text += f"\n\n({time.perf_counter() - start:.0f} s wall)"
             print(f"[run_all] {name}: {time.perf_counter() - start:.0f} s", file=sys.stderr)
         with open(os.path.join(args.out, f"{name}.md"), "w") as f:
             f.write(text + "\n")
         sections.append(f"## {name}\n\n`{shown}`\n\n{text}\n")
+        write_all()
     plot_files = [
         os.path.join(args.out, f"{n}.md")
         for n in THROUGHPUT
@@ -147,10 +182,11 @@ def main(argv=None):
     if plot_files:
         png = os.path.join(args.out, "throughput.png")
         result = subprocess.run(
-            [sys.executable, os.path.join(HERE, "plot_throughput.py"), *plot_files, "--out", png],
+            [sys.executable, "-m", "benchmarks.plot_throughput", *plot_files, "--out", png],
             capture_output=True,
             text=True,
             cwd=ROOT,
+            env=env,
             check=False,
         )
         plot_note = (
@@ -158,14 +194,7 @@ def main(argv=None):
             if result.returncode == 0
             else f"Plot failed: {result.stderr.strip().splitlines()[-1:]}"
         )
-    mode = "smoke" if args.smoke else ("gpu" if args.gpu else "full (CPU sizes)")
-    header = (
-        f"# Benchmarks, {mode} sizes\n\n{datetime.datetime.now().isoformat(timespec='seconds')}, "
-        f"{platform.node()} ({platform.machine()}, {os.cpu_count()} cores), JAX backend {backend}, "
-        f"commit {commit or '?'}; {time.perf_counter() - start_all:.0f} s in all. {plot_note}\n"
-    )
-    with open(os.path.join(args.out, "ALL.md"), "w") as f:
-        f.write(header + "\n" + "\n".join(sections))
+    header = write_all(plot_note)
     print(header + "\n" + "\n".join(sections))
 
 

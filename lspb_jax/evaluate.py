@@ -67,14 +67,14 @@ def evaluate(plan: Plan, t: ArrayLike) -> Sample:
         ) from None
     if evaluate_kernel.supported(plan, t):
         return _evaluate_on_grid(plan, t)
-    return _evaluate(plan, t)
+    return select_chain(plan, t)
 
 
 @jax.custom_jvp
 def _evaluate_on_grid(plan: Plan, t: jax.Array) -> Sample:
     """One shared grid: the Pallas kernel when lowered for CUDA, else the pure-JAX path."""
     return jax.lax.platform_dependent(
-        plan, t, cuda=evaluate_kernel.evaluate_kernel, default=_evaluate
+        plan, t, cuda=evaluate_kernel.evaluate_kernel, default=select_chain
     )
 
 
@@ -82,12 +82,14 @@ def _evaluate_on_grid(plan: Plan, t: jax.Array) -> Sample:
 def _evaluate_on_grid_jvp(primals, tangents):
     # Values from the kernel, derivatives from the pure-JAX path (whose
     # transpose is then the backward pass of jax.grad).
-    _, tangents_out = jax.jvp(_evaluate, primals, tangents)
+    _, tangents_out = jax.jvp(select_chain, primals, tangents)
     return _evaluate_on_grid(*primals), tangents_out
 
 
 @jax.jit
-def _evaluate(plan: Plan, t: jax.Array) -> Sample:
+def select_chain(plan: Plan, t: jax.Array) -> Sample:
+    """The pure-JAX path (the reference, and the path off CUDA): ``t`` as :func:`evaluate`
+    reshapes it, ``(..., T)`` with as many leading dimensions as the plan's batch."""
     t = t[..., :, None]  # (..., T, 1)
 
     def segment(x: jax.Array, s: int) -> jax.Array:

@@ -122,7 +122,7 @@ def _kernel(
     anchor, position, velocity, accel = lax.fori_loop(
         first, last + 1, segment, (zero, position, zero, zero)
     )
-    # The same expressions, in the same order, as lspb_jax.evaluate._evaluate.
+    # The same expressions, in the same order, as lspb_jax.evaluate.select_chain.
     done = t >= duration_ref[...]
     position = jnp.where(done, row(points_ref, points_ref.shape[0] - 1)[None, :], position)
     velocity = jnp.where(done, 0.0, velocity)

@@ -74,6 +74,8 @@ class Objective:
     lift_duration: float = 0.4
     hold: float = 0.2
     differentiable: bool = True
+    remat: bool | None = None
+    """Rematerialize the rollout's ticks in the backward pass (default: on when differentiable)."""
     infeasible_penalty: float = 1e3
     cost_options: tuple = ()
     """Extra keyword arguments of :func:`mjx_hand.grasp_cost`, as ``(name, value)`` pairs."""
@@ -240,6 +242,7 @@ class Objective:
             lift_height=self.lift_height,
             lift_start=self.lift_start,
             lift_duration=self.lift_duration,
+            remat=self.remat,
             differentiable=self.differentiable,
         )
         return self._score(planned, feasible, out)

@@ -20,7 +20,7 @@ from strategies import plan_inputs
 
 import lspb_jax
 from lspb_jax import evaluate_kernel
-from lspb_jax.evaluate import _evaluate as pure_jax
+from lspb_jax.evaluate import select_chain as pure_jax
 
 
 # Both sides are compiled at XLA's default optimization level (2), not the

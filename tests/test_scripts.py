@@ -24,9 +24,9 @@ def test_plot_profile(tmp_path):
 
 
 def test_benchmarks_smoke():
-    table = run("benchmarks/bench_evaluate.py", "--smoke")
+    table = run("-m", "benchmarks.bench_evaluate", "--smoke")
     assert "| lspb_jax.evaluate" in table and "vectorized NumPy" in table
     assert "max |JAX - NumPy| over q, qd" in table
     agreement = float(table.rsplit(":", 1)[1])
     assert agreement < 1e-5
-    assert "| jitted realtime_step" in run("benchmarks/bench_realtime.py", "--smoke")
+    assert "| jitted realtime_step" in run("-m", "benchmarks.bench_realtime", "--smoke")
