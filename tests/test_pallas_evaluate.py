@@ -66,7 +66,7 @@ def as_plan(inputs, dtype):
     return jax.jit(lspb_jax.plan)(*(np.asarray(x, dtype) for x in inputs))
 
 
-EXAMPLES = settings(max_examples=5)
+EXAMPLES = settings(max_examples=4)  # each example compiles the kernel and the reference anew
 
 
 @EXAMPLES
