@@ -75,6 +75,8 @@ class Objective:
     lift_duration: float = 0.4
     hold: float = 0.2
     differentiable: bool = True
+    remat: bool | None = None
+    """Rematerialize the rollout's ticks in the backward pass (default: on when differentiable)."""
     infeasible_penalty: float = 1e3
     cost_options: tuple = ()
     """Extra keyword arguments of :func:`mjx_hand.grasp_cost`, as ``(name, value)`` pairs."""
@@ -254,7 +256,11 @@ class Objective:
         """The unjitted batch evaluation on MJX (to compose under your own jit/grad/vmap)."""
         planned, feasible = self._plan(durations, accels, points)
         out = rollout(
-            self.hand, planned, differentiable=self.differentiable, **self._rollout_options()
+            self.hand,
+            planned,
+            remat=self.remat,
+            differentiable=self.differentiable,
+            **self._rollout_options(),
         )
         return self._score(planned, feasible, out)
 
