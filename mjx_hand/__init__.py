@@ -1,6 +1,7 @@
 """mjx_hand: LSPB plans on a dexterous hand in MuJoCo MJX.
 
-The embedded three-finger hand (or any MJCF hand), batched inverse
+The embedded three-finger hand (or any MJCF hand, with :func:`scene` around
+a bare one), batched inverse
 kinematics, batched rollouts of :mod:`lspb_jax` plans, a grasp cost, batch
 sweeps (:func:`sweep`) and gradient tuning (:func:`tune`) of an
 :class:`Objective`.
@@ -14,6 +15,7 @@ from mjx_hand.ik import IKResult, fingertip_positions, solve_ik
 from mjx_hand.model import DEFAULT_MODEL, Hand
 from mjx_hand.objective import Evaluation, Objective
 from mjx_hand.rollout import Rollout, rollout
+from mjx_hand.scene import scene
 from mjx_hand.sweep import Axis, SweepResult, sweep
 from mjx_hand.task import Task, default_task
 from mjx_hand.tune import TuneResult, tune
@@ -36,6 +38,7 @@ __all__ = [
     "fingertip_positions",
     "grasp_cost",
     "rollout",
+    "scene",
     "solve_ik",
     "sweep",
     "tune",

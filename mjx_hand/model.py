@@ -5,6 +5,22 @@ package works with the index arrays of a :class:`Hand`.
 
 Dimensions: ``J`` actuated joints (the planned joints, one position actuator
 each), ``F`` fingertips.
+
+What the loader understands (see the README's "Your own hand"):
+
+- fingertips: sites named ``*tip*``; else bodies named ``*tip*``; else geoms
+  named ``*tip*``; or any of these by name (:mod:`mjx_hand.fingertips`). A
+  body or geom fingertip gets a site at its far end, added with
+  ``mujoco.MjSpec`` by :meth:`Hand.load`, so the rest of the package sees sites.
+- actuators: position servos, one per planned joint: ``position`` actuators
+  with or without ``kv``, and ``general`` ones with ``gaintype="fixed"``,
+  ``biastype="affine"``, ``biasprm = [0, -kp, -kv]`` (``gainprm[0] = kp``),
+  gear 1, no activation dynamics. Any other kind is refused, by name.
+- coupled joints: a joint equality ``joint1 = c1 * joint2`` or a fixed tendon
+  of two joints held at zero length by a tendon equality; the follower has no
+  actuator of its own.
+- the base: fixed (a root body without joints), floating (a free joint), or a
+  mocap body (then the palm can be lifted; :func:`mjx_hand.scene` adds one).
 """
 
 from __future__ import annotations
@@ -17,6 +33,8 @@ import warnings
 
 import mujoco
 import numpy as np
+
+from mjx_hand import fingertips as _fingertips
 
 # MJX 4.1 prints "Failed to import warp" on import where the optional MuJoCo Warp
 # backend is not installed; this package runs MJX's JAX implementation only.
@@ -104,7 +122,7 @@ class Hand:
     @classmethod
     def load(
         cls,
-        source: str | None = None,
+        source: str | mujoco.MjSpec | None = None,
         *,
         tendon: bool = False,
         object_shape: str | None = None,
@@ -119,8 +137,10 @@ class Hand:
         """Load a hand from the embedded default or any MJCF file (or XML string).
 
         Args:
-          source: path to an MJCF file, an MJCF string, or None for the embedded
-            three-finger hand.
+          source: path to an MJCF file, an MJCF string, a ``mujoco.MjSpec``
+            (e.g. from :func:`mjx_hand.scene`; it is copied, not changed), or
+            None for the embedded three-finger hand. Mesh files are looked up
+            beside the MJCF file (or in its ``meshdir``).
           tendon: the tendon-driven variant: each finger's distal joint is
             coupled to its middle joint by a fixed tendon held at zero length
             (``<finger>_dist = <finger>_mid``) and loses its own actuator.
@@ -130,36 +150,37 @@ class Hand:
             height), "box" (half sizes); mass [kg]; sliding friction.
           actuated_joints: the planned joints, by name; default: the joint of
             every actuator, in actuator order.
-          fingertips: fingertip site names; default: every site whose name
-            contains "tip".
+          fingertips: fingertip names, each a site, body or geom; default:
+            the sites whose name contains "tip", else such bodies, else such
+            geoms (a body or geom fingertip gets a site of its name at its far
+            end; see :mod:`mjx_hand.fingertips`).
           object_body: the object's body; default: the only body with a free joint.
           palm_body: the hand's base; default: the mocap body, else the common
             root of the actuated joints' bodies.
 
         Raises:
           ValueError: naming what is missing or ambiguous (no actuators, an
-            actuator that drives a tendon, no fingertips, several free bodies...).
+            actuator that drives a tendon or is not a position servo, no
+            fingertips (with the candidates seen), several free bodies, a
+            missing mesh file...).
         """
-        if source is None:
-            spec = mujoco.MjSpec.from_file(DEFAULT_MODEL)
-        elif os.path.exists(source):
-            spec = mujoco.MjSpec.from_file(source)
-        elif source.lstrip().startswith("<"):
-            spec = mujoco.MjSpec.from_string(source)
-        else:
-            raise ValueError(
-                f"source {source!r} is neither an existing MJCF file nor an MJCF string"
-            )
+        spec = read_spec(source)
         if any(x is not None for x in (object_shape, object_size, object_mass, object_friction)):
             _edit_object(spec, object_body, object_shape, object_size, object_mass, object_friction)
         if tendon:
             _couple_distal_joints(spec)
-        mj_model = spec.compile()
+        mj_model = compile_spec(spec)
+        tips = _fingertips.find(mj_model, None if fingertips is None else tuple(fingertips))
+        if any(tip.kind != "site" for tip in tips):
+            names = _fingertips.add_sites(spec, mj_model, tips)
+            mj_model = compile_spec(spec)
+        else:
+            names = tuple(tip.name for tip in tips)
         return cls.from_model(
             mj_model,
             tendon=tendon,
             actuated_joints=actuated_joints,
-            fingertips=fingertips,
+            fingertips=names,
             object_body=object_body,
             palm_body=palm_body,
         )
@@ -175,7 +196,11 @@ class Hand:
         object_body=None,
         palm_body=None,
     ) -> Hand:
-        """Resolve names and indices of a compiled ``mujoco.MjModel`` (see :meth:`load`)."""
+        """Resolve names and indices of a compiled ``mujoco.MjModel`` (see :meth:`load`).
+
+        Fingertips must be sites here (a compiled model cannot gain sites):
+        for body or geom fingertips use :meth:`load`.
+        """
         m = mj_model
         name = lambda kind, i: mujoco.mj_id2name(m, kind, i)  # noqa: E731
         joint_of_actuator = {}
@@ -209,18 +234,17 @@ class Hand:
                 )
         ranges = np.where(m.jnt_limited[joints, None] > 0, m.jnt_range[joints], [-np.inf, np.inf])
 
-        if fingertips is None:
-            sites = [
-                s
-                for s in range(m.nsite)
-                if "tip" in (name(mujoco.mjtObj.mjOBJ_SITE, s) or "").lower()
-            ]
-            if not sites:
-                raise ValueError(
-                    "no fingertip sites found (none has 'tip' in its name): pass fingertips=(site names)"
-                )
-        else:
-            sites = _lookup(m, mujoco.mjtObj.mjOBJ_SITE, fingertips, "fingertip site")
+        for j in joints:
+            _check_position_servo(m, joint_of_actuator[j], j)
+
+        tips = _fingertips.find(m, None if fingertips is None else tuple(fingertips))
+        not_sites = [tip.name for tip in tips if tip.kind != "site"]
+        if not_sites:
+            raise ValueError(
+                f"fingertips {not_sites} are bodies or geoms, not sites: load the model with "
+                "Hand.load, which adds a site at each"
+            )
+        sites = [tip.site for tip in tips]
 
         # Free bodies that carry actuated joints below them belong to the hand (a
         # floating base welded to a mocap body); the others are objects.
@@ -299,6 +323,80 @@ class Hand:
             palm_mocap_id=mocap_id,
             coupled=tuple(coupled),
             tendon=tendon,
+        )
+
+
+def read_spec(source: str | mujoco.MjSpec | None) -> mujoco.MjSpec:
+    """A fresh ``mujoco.MjSpec`` of a path, an MJCF string, a spec (copied) or None (the default)."""
+    if source is None:
+        return mujoco.MjSpec.from_file(DEFAULT_MODEL)
+    if isinstance(source, mujoco.MjSpec):
+        return source.copy()
+    if not isinstance(source, str):
+        raise ValueError(
+            f"source must be a path, an MJCF string or a mujoco.MjSpec; got {type(source).__name__}"
+        )
+    if os.path.exists(source):
+        return mujoco.MjSpec.from_file(source)
+    if source.lstrip().startswith("<"):
+        return mujoco.MjSpec.from_string(source)
+    raise ValueError(f"source {source!r} is neither an existing MJCF file nor an MJCF string")
+
+
+def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
+    """``spec.compile()``, with a missing mesh file named with the path looked at."""
+    try:
+        return spec.compile()
+    except ValueError as error:
+        for mesh in spec.meshes:
+            path = _asset_path(spec, mesh.file)
+            if mesh.file and path is not None and not os.path.exists(path):
+                raise ValueError(
+                    f"mesh {mesh.name!r}: file {mesh.file!r} not found (looked for {path}); "
+                    "put the mesh files beside the MJCF file, or where its meshdir says"
+                ) from error
+        raise
+
+
+def _asset_path(spec: mujoco.MjSpec, file: str) -> str | None:
+    """Where MuJoCo looks for a mesh file of ``spec``; None when the spec has no folder."""
+    if os.path.isabs(file):
+        return file
+    folder = os.path.join(spec.modelfiledir or "", spec.meshdir or "")
+    return os.path.join(folder, file) if folder else os.path.abspath(file)
+
+
+_POSITION_SERVO = (
+    "mjx_hand drives each planned joint by position: a <position> actuator (with or "
+    "without kv), or a <general> one with gaintype fixed, biastype affine, "
+    "biasprm = [0, -kp, -kv] and gainprm[0] = kp"
+)
+
+
+def _check_position_servo(m: mujoco.MjModel, actuator: int, joint: int) -> None:
+    """Refuse, by name, an actuator of a planned joint that is not a position servo."""
+    kp = float(m.actuator_gainprm[actuator, 0])
+    bias = m.actuator_biasprm[actuator, :3]
+    problems = []
+    if m.actuator_dyntype[actuator] != int(mujoco.mjtDyn.mjDYN_NONE):
+        problems.append(f"it has activation dynamics ({mujoco.mjtDyn(m.actuator_dyntype[actuator]).name})")
+    if m.actuator_gaintype[actuator] != int(mujoco.mjtGain.mjGAIN_FIXED):
+        problems.append(f"gaintype is {mujoco.mjtGain(m.actuator_gaintype[actuator]).name}")
+    if m.actuator_biastype[actuator] != int(mujoco.mjtBias.mjBIAS_AFFINE):
+        problems.append(
+            f"biastype is {mujoco.mjtBias(m.actuator_biastype[actuator]).name} (a motor or velocity actuator?)"
+        )
+    elif kp <= 0 or bias[0] != 0 or abs(bias[1] + kp) > 1e-9 * max(1.0, kp) or bias[2] > 0:
+        problems.append(f"gainprm[0] = {kp:g} and biasprm[:3] = {[float(x) for x in np.round(bias, 12)]} are not kp and [0, -kp, -kv]")
+    gear = m.actuator_gear[actuator]
+    if gear[0] != 1.0:
+        problems.append(f"gear is {gear[0]:g}, not 1 (ctrl would not be the joint angle)")
+    if problems:
+        actuator_name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, actuator)
+        joint_name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, joint)
+        raise ValueError(
+            f"actuator {actuator_name!r} of joint {joint_name!r} is not a position servo: "
+            f"{'; '.join(problems)}. {_POSITION_SERVO}"
         )
 
 

@@ -3,9 +3,12 @@
 Fingertip targets lie on the object's surface, each on the horizontal ray
 from the object's centre towards the finger's root (the finger's first body
 below the hand's common base), at the object's horizontal radius minus a
-small ``press`` depth (so the closed fingers push on it). The via points come from inverse kinematics: the
-pre-grasp joint angles, an approach pose with the fingertips ``standoff``
-outside their targets, and the grasp pose.
+small ``press`` depth (so the closed fingers push on it). Where two such rays
+are closer than the fingertips' width plus ``gap`` on the object (fingers side
+by side, as on four-finger hands), they are spread apart around the object
+until they are not (or, for many fingers, evenly). The via points come from
+inverse kinematics: the pre-grasp joint angles, an approach pose with the
+fingertips ``standoff`` outside their targets, and the grasp pose.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ def default_task(
     press: float = 0.002,
     standoff: float = 0.012,
     durations: tuple[float, float] = (0.4, 0.3),
+    gap: float = 0.01,
 ) -> Task:
     """The default grasp of ``hand``'s object (see the module docstring)."""
     if hand.object_body_id is None:
@@ -61,6 +65,8 @@ def default_task(
     direction = np.array(roots) - centre
     direction[:, 2] = 0.0
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    widths = np.array([_fingertip_width(m, hand, f) for f in range(hand.num_fingertips)])
+    direction = _spread(direction, (widths + gap) / max(radius - press, 1e-6))
     grasp = centre + (radius - press) * direction
     approach = centre + (radius + standoff) * direction
     solved = solve_ik(
@@ -70,3 +76,61 @@ def default_task(
     durations = np.asarray(durations, np.float32)
     accels = 2.0 * np.asarray(lspb_jax.accel_bounds(points, durations)) + 1.0
     return Task(points, durations, accels.astype(np.float32), grasp, np.asarray(solved.residual))
+
+
+def _fingertip_width(m: mujoco.MjModel, hand: Hand, index: int) -> float:
+    """Width [m] of the collision geom of fingertip ``index``'s body nearest its site."""
+    body, site = int(hand.fingertip_body_ids[index]), int(hand.fingertip_site_ids[index])
+    geoms = [
+        g
+        for g in range(m.ngeom)
+        if m.geom_bodyid[g] == body and (m.geom_contype[g] or m.geom_conaffinity[g])
+    ]
+    if not geoms:
+        return 0.0
+    nearest = min(geoms, key=lambda g: np.linalg.norm(m.geom_pos[g] - m.site_pos[site]))
+    size = m.geom_size[nearest]
+    if m.geom_type[nearest] == int(mujoco.mjtGeom.mjGEOM_BOX):
+        return 2.0 * float(np.min(size))
+    if m.geom_type[nearest] == int(mujoco.mjtGeom.mjGEOM_MESH):
+        return float(m.geom_rbound[nearest])
+    return 2.0 * float(size[0])
+
+
+def _spread(direction: np.ndarray, min_angle: np.ndarray, iterations: int = 200) -> np.ndarray:
+    """(F, 3) horizontal unit directions, pushed apart to ``min_angle (F,)`` [rad] of each other.
+
+    Neighbours around the circle that are closer than the mean of their two
+    minimum angles are each moved away from the other by half the shortfall;
+    directions far enough apart are left as they are. If the minima cannot fit
+    around the circle they are scaled down to fit.
+    """
+    count = len(direction)
+    if count < 2:
+        return direction
+    angle = np.arctan2(direction[:, 1], direction[:, 0])
+    need = np.asarray(min_angle, float)
+    total = float(np.sum(need))
+    if total > 2.0 * np.pi:
+        need = need * (2.0 * np.pi / total)
+    spread = False
+    for _ in range(iterations):
+        order = np.argsort(angle)
+        moved = False
+        for i in range(count):
+            a, b = order[i], order[(i + 1) % count]
+            gap = (angle[b] - angle[a]) % (2.0 * np.pi)
+            if count == 2 and i == 1:
+                break
+            wanted = 0.5 * (need[a] + need[b])
+            if gap < wanted - 1e-9:
+                push = 0.5 * (wanted - gap)
+                angle[a] -= push
+                angle[b] += push
+                moved = True
+        if not moved:
+            break
+        spread = True
+    if not spread:
+        return direction  # far enough apart already: exactly as given
+    return np.stack([np.cos(angle), np.sin(angle), np.zeros(count)], axis=1)

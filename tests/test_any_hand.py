@@ -1,0 +1,397 @@
+"""Hands as their authors ship them: two 4-finger, 16-joint test hands, bare and in a scene.
+
+tests/hands/allegro_style.xml marks its fingertips with bodies (``ff_tip``...,
+capsules, no sites) and drives its joints with ``position`` actuators without
+kv; tests/hands/leap_style.xml marks them with geoms (``if_tip``...) and uses
+``general`` position servos, elliptic cones and ``implicitfast``. Both have
+a fixed base and no object, table or mocap body.
+
+MJX compiles slowly on a CPU, so each hand compiles two MJX programs here:
+one IK solver (iterations=100, the one :func:`mjx_hand.default_task` uses)
+and one batched rollout. Every other check uses C MuJoCo.
+"""
+
+import os
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+import lspb_jax
+import mjx_hand
+
+HANDS = os.path.join(os.path.dirname(__file__), "hands")
+ALLEGRO = os.path.join(HANDS, "allegro_style.xml")
+LEAP = os.path.join(HANDS, "leap_style.xml")
+CTRL_DT, STRIDE = 0.01, 5
+IK_ITERATIONS = 100  # what default_task uses: one IK program per hand
+AGREEMENT = 1e-3  # MJX (float32) vs C MuJoCo (float64) through contact [rad, m]
+
+pytestmark = pytest.mark.timeout(900)
+
+
+def body(m, name):
+    return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+
+
+def forward(hand, qpos=None):
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = hand.qpos0 if qpos is None else qpos
+    mujoco.mj_forward(m, d)
+    return d
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """The two hands in their default scenes (module-scoped: each compiles its own MJX programs)."""
+    return {
+        "allegro": mjx_hand.Hand.load(mjx_hand.scene(ALLEGRO)),
+        "leap": mjx_hand.Hand.load(mjx_hand.scene(LEAP)),
+    }
+
+
+@pytest.fixture(scope="module")
+def tasks(scenes):
+    return {name: mjx_hand.default_task(hand) for name, hand in scenes.items()}
+
+
+# --------------------------------------------------------------------- loading, C MuJoCo only
+
+
+def test_bare_hands_load_as_shipped():
+    allegro = mjx_hand.Hand.load(ALLEGRO)
+    assert allegro.num_joints == 16 and allegro.joint_names[:4] == ("ffj0", "ffj1", "ffj2", "ffj3")
+    assert allegro.fingertip_names == ("ff_tip", "mf_tip", "rf_tip", "th_tip")
+    m = allegro.mj_model
+    assert [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in allegro.fingertip_body_ids] == [
+        "ff_tip", "mf_tip", "rf_tip", "th_tip",
+    ]  # fmt: skip
+    # The added site is at the capsule's far end: 8 mm cylinder + 11 mm cap along +z.
+    np.testing.assert_allclose(m.site_pos[allegro.fingertip_site_ids[0]], [0, 0, 0.019], atol=1e-12)
+    assert allegro.object_body_id is None and allegro.palm_mocap_id is None
+    assert allegro.palm_body_id == body(m, "palm")
+
+    leap = mjx_hand.Hand.load(LEAP)
+    assert leap.num_joints == 16 and leap.joint_names[:4] == ("if_mcp", "if_rot", "if_pip", "if_dip")
+    assert leap.fingertip_names == ("if_tip", "mf_tip", "rf_tip", "th_tip")
+    m = leap.mj_model
+    assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in leap.fingertip_body_ids] == [
+        "if_ds", "mf_ds", "rf_ds", "th_ds",
+    ]  # fmt: skip
+    # The sphere's far end, away from its body's origin: centre + radius along it.
+    centre = np.array([0.0, 0.026, -0.002])
+    np.testing.assert_allclose(
+        m.site_pos[leap.fingertip_site_ids[0]], centre + 0.011 * centre / np.linalg.norm(centre), atol=1e-12
+    )
+    # The general actuators' gains are read as position servos.
+    np.testing.assert_allclose(-m.actuator_biasprm[leap.actuator_ids[:2], 1], [8.0, 4.0])
+
+
+def test_fingertips_by_name_site_body_or_geom():
+    leap = mjx_hand.Hand.load(LEAP, fingertips=("if_ds", "mf_tip", "rf_ds", "th_tip"))
+    m = leap.mj_model
+    assert leap.fingertip_names == ("if_ds", "mf_tip", "rf_ds", "th_tip")
+    # A body fingertip's point: the far end of its collision geoms along its own
+    # direction (capsule 0..20 mm, r 8 mm, and the tip sphere), so on the sphere.
+    assert m.site_pos[leap.fingertip_site_ids[0]][1] > 0.03
+    allegro = mjx_hand.Hand.load(ALLEGRO)
+    # Sites win over bodies: the sites the loader added are found by name next time.
+    again = mjx_hand.Hand.load(mjx_hand.scene(ALLEGRO), fingertips=("ff_tip", "th_tip"))
+    assert again.fingertip_names == ("ff_tip", "th_tip")
+    assert again.num_fingertips == 2 and allegro.num_fingertips == 4
+
+
+def test_scene_places_the_palm_over_the_object(scenes):
+    for name, palm_normal in (("allegro", [1.0, 0.0, 0.0]), ("leap", [0.0, 0.0, -1.0])):
+        hand = scenes[name]
+        m = hand.mj_model
+        d = forward(hand)
+        palm = body(m, "palm")
+        # The palm's normal points down at the object (inferred from the fingertips'
+        # plane at rest, which is the palm's to 0.2 mrad on the LEAP-style hand).
+        np.testing.assert_allclose(d.xmat[palm].reshape(3, 3) @ palm_normal, [0, 0, -1], atol=1e-3)
+        centre = d.xpos[hand.object_body_id]
+        np.testing.assert_allclose(d.xpos[palm][:2], centre[:2], atol=1e-9)
+        np.testing.assert_allclose(centre, [0, 0, 0.04], atol=1e-9)
+        # The palm's collision geoms end the clearance (10 mm) above the object's top.
+        pads = [g for g in range(m.ngeom) if m.geom_bodyid[g] == palm and m.geom_contype[g]]
+        lowest = min(
+            d.geom_xpos[g][2] - np.abs(d.geom_xmat[g].reshape(3, 3)[2]) @ m.geom_size[g] for g in pads
+        )
+        np.testing.assert_allclose(lowest, 0.08 + 0.01, atol=1e-9)
+        # The mocap mount and its weld; the palm moves with the mount.
+        assert hand.palm_mocap_id == 0 and m.body(hand.palm_body_id).name == "mount"
+        assert m.eq(0).name == "hand_to_mount" and m.eq_type[0] == mujoco.mjtEq.mjEQ_WELD
+        # At rest, only the object touches anything (the table).
+        assert {(m.geom(c.geom1).name, m.geom(c.geom2).name) for c in d.contact[: d.ncon]} == {
+            ("table", "object_geom")
+        }
+        # Contact filtering: the table never collides with the hand; the object does.
+        table, obj = m.geom("table").id, m.geom("object_geom").id
+
+        def collide(a, b):
+            return bool(m.geom_contype[a] & m.geom_conaffinity[b]) or bool(
+                m.geom_contype[b] & m.geom_conaffinity[a]
+            )
+
+        hand_geoms = [g for g in range(m.ngeom) if g not in (table, obj) and m.geom_bodyid[g] != 0]
+        colliding = [g for g in hand_geoms if m.geom_contype[g] or m.geom_conaffinity[g]]
+        assert colliding and not any(collide(g, table) for g in hand_geoms)
+        assert all(collide(g, obj) for g in colliding) and collide(obj, table)
+
+
+def test_scene_keeps_the_hands_physics_options(scenes):
+    leap = scenes["leap"].mj_model
+    assert leap.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    assert leap.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert leap.opt.impratio == 10.0
+    assert scenes["allegro"].mj_model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+
+
+def test_scene_options_and_errors():
+    fixed = mjx_hand.Hand.load(
+        mjx_hand.scene(ALLEGRO, object="box", object_size=(0.03, 0.02, 0.025), mount="fixed")
+    )
+    m = fixed.mj_model
+    assert fixed.palm_mocap_id is None and m.nmocap == 0 and m.neq == 0
+    assert m.nq == 16 + 7  # hand joints and the object's free joint only
+    np.testing.assert_allclose(m.geom("object_geom").size, [0.03, 0.02, 0.025])
+    assert forward(fixed).xpos[fixed.object_body_id][2] == pytest.approx(0.025)
+    # Placement given by the caller: the hand model's world frame at hand_pos / hand_quat.
+    placed = mjx_hand.scene(ALLEGRO, hand_pos=(0.0, 0.1, 0.2), hand_quat=(1.0, 0.0, 0.0, 0.0))
+    placed_hand = mjx_hand.Hand.load(placed)
+    np.testing.assert_allclose(forward(placed_hand).xpos[body(placed_hand.mj_model, "palm")], [0, 0.1, 0.5])
+    bare = mjx_hand.Hand.load(mjx_hand.scene(LEAP, object=None, table=False, mount=None))
+    assert bare.object_body_id is None and bare.mj_model.nq == 16
+    with pytest.raises(ValueError, match=r"mount 'rail' must be one of"):
+        mjx_hand.scene(ALLEGRO, mount="rail")
+    with pytest.raises(ValueError, match=r"object 'cone' must be one of"):
+        mjx_hand.scene(ALLEGRO, object="cone")
+    with pytest.raises(ValueError, match=r"object_size for a cylinder must be 2 positive"):
+        mjx_hand.scene(ALLEGRO, object="cylinder", object_size=0.03)
+    taken = open(ALLEGRO).read().replace('name="palm"', 'name="mount"')
+    with pytest.raises(ValueError, match=r"the hand has a body named 'mount'"):
+        mjx_hand.scene(taken)
+
+
+def test_scene_of_a_floating_base_and_a_keyframe():
+    text = open(LEAP).read().replace(
+        '<body name="palm" childclass="leap" pos="0 0 0.3">',
+        '<body name="palm" childclass="leap" pos="0 0 0.3"><freejoint name="root"/>',
+    )
+    home = " ".join(["0.3"] * 16)
+    text = text.replace("</mujoco>", f'<keyframe><key name="home" qpos="0 0 0.3 1 0 0 0 {home}"/></keyframe></mujoco>')
+    floating = mjx_hand.Hand.load(text)
+    assert floating.object_body_id is None  # the free palm is the hand's, not an object
+    assert floating.palm_body_id == body(floating.mj_model, "palm")
+    hand = mjx_hand.Hand.load(mjx_hand.scene(text))
+    m = hand.mj_model
+    free = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+    assert [m.joint(j).name for j in free] == ["root", "object_free"]  # no second one added
+    assert m.nkey == 1 and m.key(0).name == "home"
+    np.testing.assert_allclose(hand.qpos0[hand.qpos_ids], 0.3)  # carried over by name
+    d = forward(hand)
+    np.testing.assert_allclose(d.xpos[body(m, "palm")][:2], d.xpos[hand.object_body_id][:2], atol=1e-9)
+
+
+def test_couplings_by_joint_equality_and_tendon():
+    text = open(ALLEGRO).read()
+    coupled = text.replace(
+        '<position name="ffa3" joint="ffj3" ctrlrange="-0.2 1.6" kp="3" forcerange="-0.4 0.4"/>', ""
+    ).replace("</mujoco>", '<equality><joint joint1="ffj3" joint2="ffj2" polycoef="0 0.8 0 0 0"/></equality></mujoco>')
+    assert coupled != text
+    hand = mjx_hand.Hand.load(coupled)
+    m = hand.mj_model
+    assert hand.num_joints == 15 and "ffj3" not in hand.joint_names
+    target, source = m.joint("ffj3").qposadr[0], m.joint("ffj2").qposadr[0]
+    assert hand.coupled == ((target, source, 0.8),)
+    q = np.linspace(0.1, 0.5, 15)
+    qpos = np.asarray(hand.full_qpos(q))
+    assert qpos[target] == pytest.approx(0.8 * qpos[source])
+
+    lines = open(LEAP).read().splitlines()
+    tendon = "\n".join(line for line in lines if 'joint="if_dip"' not in line)  # its actuator
+    tendon = tendon.replace(
+        "</mujoco>",
+        '<tendon><fixed name="if_link"><joint joint="if_pip" coef="1"/><joint joint="if_dip" coef="-1"/></fixed></tendon>'
+        '<equality><tendon tendon1="if_link"/></equality></mujoco>',
+    )
+    hand = mjx_hand.Hand.load(tendon)
+    m = hand.mj_model
+    assert hand.num_joints == 15 and "if_dip" not in hand.joint_names
+    assert hand.coupled == ((m.joint("if_dip").qposadr[0], m.joint("if_pip").qposadr[0], 1.0),)
+
+
+# --------------------------------------------------------------------- errors
+
+
+def test_no_fingertips_lists_the_candidates():
+    text = open(ALLEGRO).read().replace("_tip", "_end")
+    with pytest.raises(ValueError) as error:
+        mjx_hand.Hand.load(text)
+    message = str(error.value)
+    assert "no fingertip sites found" in message and "pass fingertips=" in message
+    assert "leaf bodies: [ff_end, mf_end, rf_end, th_end]" in message, message
+    assert "sites: []" in message and "geoms: [palm_shell, palm_pad]" in message, message
+    with pytest.raises(ValueError, match=r"fingertip site 'ff_nail' is not in the model.*leaf bodies: \[ff_end"):
+        mjx_hand.Hand.load(text, fingertips=("ff_nail",))
+    with pytest.raises(ValueError, match=r"no fingertip sites found"):
+        mjx_hand.scene(text)
+
+
+@pytest.mark.parametrize(
+    "actuator, reason",
+    [
+        ('<motor name="ffa1" joint="ffj1" ctrlrange="-1 1"/>', r"biastype is mjBIAS_NONE"),
+        ('<velocity name="ffa1" joint="ffj1" kv="1"/>', r"gainprm\[0\] = 1 and biasprm\[:3\] = \[0.0, 0.0, -1.0\] are not kp and \[0, -kp, -kv\]"),
+        ('<position name="ffa1" joint="ffj1" kp="6" gear="2"/>', r"gear is 2, not 1"),
+        ('<position name="ffa1" joint="ffj1" kp="6" timeconst="0.01"/>', r"it has activation dynamics \(mjDYN_FILTEREXACT\)"),
+    ],
+)
+def test_an_actuator_that_is_not_a_position_servo_is_named(actuator, reason):
+    text = open(ALLEGRO).read()
+    bad = text.replace('<position name="ffa1" joint="ffj1" ctrlrange="-0.2 1.6"/>', actuator)
+    assert bad != text
+    with pytest.raises(ValueError, match=r"actuator 'ffa1' of joint 'ffj1' is not a position servo: " + reason):
+        mjx_hand.Hand.load(bad)
+
+
+def test_general_actuator_without_a_servo_bias_is_named():
+    text = open(LEAP).read()
+    bad = text.replace(
+        '<general name="th_axl" class="leap" joint="th_axl" ctrlrange="-0.8 0.8"/>',
+        '<general name="th_axl" class="leap" joint="th_axl" ctrlrange="-0.8 0.8" biastype="none"/>',
+    )
+    assert bad != text
+    with pytest.raises(ValueError, match=r"actuator 'th_axl' of joint 'th_axl' is not a position servo: biastype is mjBIAS_NONE"):
+        mjx_hand.Hand.load(bad)
+
+
+TETRAHEDRON = "v 0 0 0\nv 0.02 0 0\nv 0 0.02 0\nv 0 0 0.02\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+
+
+def test_meshes_load_beside_the_file_and_a_missing_one_is_named(tmp_path):
+    text = open(LEAP).read().replace(
+        "<worldbody>", '<asset><mesh name="shell" file="parts/shell.obj"/></asset><worldbody>'
+    ).replace(
+        '<geom name="palm_visual" type="box" size="0.05 0.05 0.012" mass="0.35"/>',
+        '<geom name="palm_visual" type="mesh" mesh="shell" mass="0.35"/>',
+    )
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "parts" / "shell.obj").write_text(TETRAHEDRON)
+    path = tmp_path / "meshed_hand.xml"
+    path.write_text(text)
+    hand = mjx_hand.Hand.load(str(path))
+    assert hand.mj_model.nmesh == 1 and hand.num_fingertips == 4
+    in_scene = mjx_hand.Hand.load(mjx_hand.scene(str(path)))
+    assert in_scene.mj_model.nmesh == 1 and in_scene.object_body_id is not None
+    os.remove(tmp_path / "parts" / "shell.obj")
+    for load in (lambda: mjx_hand.Hand.load(str(path)), lambda: mjx_hand.scene(str(path))):
+        with pytest.raises(ValueError, match=r"mesh 'shell': file 'parts/shell.obj' not found \(looked for .*parts/shell.obj\)"):
+            load()
+
+
+# --------------------------------------------------------------------- MJX: IK and rollouts
+
+
+@pytest.mark.parametrize("name", ["allegro", "leap"])
+def test_ik_reaches_reachable_targets(scenes, name):
+    hand = scenes[name]
+    m = hand.mj_model
+    rng = np.random.default_rng(1)
+    lower, upper = hand.joint_ranges[:, 0], hand.joint_ranges[:, 1]
+    q_true = rng.uniform(lower + 0.2 * (upper - lower), upper - 0.2 * (upper - lower), (4, 16))
+    d = mujoco.MjData(m)
+    targets = []
+    for q in q_true:
+        d.qpos[:] = np.asarray(hand.full_qpos(q))
+        mujoco.mj_kinematics(m, d)
+        targets.append(d.site_xpos[hand.fingertip_site_ids].copy())
+    result = mjx_hand.solve_ik(hand, np.stack(targets), iterations=IK_ITERATIONS)
+    assert result.residual.shape == (4, 4)
+    assert np.all(np.asarray(result.residual) < 1e-3), result.residual  # under 1 mm
+    q = np.asarray(result.q)
+    assert np.all((q >= lower - 1e-6) & (q <= upper + 1e-6))
+
+
+@pytest.mark.parametrize("name", ["allegro", "leap"])
+def test_default_task_puts_a_fingertip_on_the_object_each(scenes, tasks, name):
+    hand, task = scenes[name], tasks[name]
+    assert task.points.shape == (3, 16) and task.targets.shape == (4, 3)
+    assert np.all(np.asarray(task.residual[1]) < 1e-3), task.residual  # the grasp pose: < 1 mm
+    d = forward(hand)
+    centre = d.xpos[hand.object_body_id]
+    np.testing.assert_allclose(np.linalg.norm(task.targets - centre, axis=1), 0.04 - 0.002, atol=1e-6)
+    # Spread over the surface: no two targets closer than a fingertip's width.
+    gaps = np.linalg.norm(task.targets[:, None] - task.targets[None], axis=-1)
+    assert np.min(gaps[~np.eye(4, dtype=bool)]) > 0.022
+
+
+def task_plans(task):
+    """A batch of two plans: the default task's, and one 20% slower."""
+    points = np.stack([task.points, task.points])
+    durations = np.stack([task.durations, 1.2 * task.durations])
+    accels = np.stack([task.accels, task.accels])
+    return lspb_jax.plan(points, durations, accels)
+
+
+@pytest.fixture(scope="module")
+def rolled(scenes, tasks):
+    out = {}
+    for name, hand in scenes.items():
+        plans = task_plans(tasks[name])
+        horizon = float(np.max(np.asarray(plans.duration))) + 0.1
+        out[name] = (
+            plans,
+            horizon,
+            mjx_hand.rollout(hand, plans, ctrl_dt=CTRL_DT, horizon=horizon, stride=STRIDE),
+        )
+    return out
+
+
+@pytest.mark.parametrize("name", ["allegro", "leap"])
+def test_rollout_tracks_its_plan_and_grasps(scenes, rolled, name):
+    plans, horizon, out = rolled[name]
+    assert out.q.shape == (2, int(round(horizon / CTRL_DT)) // STRIDE, 16)
+    assert not np.any(out.diverged)
+    moving = np.asarray(out.time) <= float(np.min(np.asarray(plans.duration)))
+    assert np.max(np.asarray(out.tracking_error)[:, moving]) < 0.1, np.max(out.tracking_error)
+    force = np.asarray(out.contact_force[:, -1])  # (2, F) at the end: every fingertip pushes
+    assert np.all(force > 0.0), force
+
+
+@pytest.mark.parametrize("name", ["allegro", "leap"])
+def test_rollout_matches_cpu_mujoco_through_contact(scenes, rolled, name):
+    hand = scenes[name]
+    plans, horizon, out = rolled[name]
+    m = hand.mj_model
+    substeps = int(round(CTRL_DT / m.opt.timestep))
+    for b in range(2):
+        plan_b = jax.tree.map(lambda x, b=b: x[b], plans)
+        reference = lspb_jax.realtime_stream(plan_b, CTRL_DT, int(round(horizon / CTRL_DT)))
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(hand.full_qpos(np.asarray(plan_b.points[0])))
+        d.ctrl[hand.actuator_ids] = np.asarray(plan_b.points[0])
+        mujoco.mj_forward(m, d)
+        recorded, touching = [], 0
+        for k in range(reference.q.shape[0]):
+            d.ctrl[hand.actuator_ids] = np.asarray(reference.q[k])
+            for _ in range(substeps):
+                mujoco.mj_step(m, d)
+            touching = max(touching, sum(hand.object_body_id in (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]) for c in d.contact[: d.ncon]))
+            if (k + 1) % STRIDE == 0:
+                recorded.append(
+                    (
+                        d.qpos[hand.qpos_ids].copy(),
+                        d.site_xpos[hand.fingertip_site_ids].copy(),
+                        d.qpos[hand.object_qpos_address : hand.object_qpos_address + 3].copy(),
+                    )
+                )
+        assert touching >= 4  # the table and the fingertips: through contact
+        for i, field in enumerate(("q", "fingertips", "object_pos")):
+            cpu = np.array([r[i] for r in recorded])
+            np.testing.assert_allclose(getattr(out, field)[b], cpu, atol=AGREEMENT, err_msg=f"{name} {field} {b}")
