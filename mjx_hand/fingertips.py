@@ -58,8 +58,7 @@ def find(m: mujoco.MjModel, names: tuple[str, ...] | None = None) -> list[Finger
         return [_site_tip(m, s) for s in sites]
     bodies = [b for b in range(1, m.nbody) if "tip" in _name(m, _BODY, b).lower()]
     # Nested tip bodies (a "tip" body with a "tip_pad" child): keep the deepest.
-    ancestors = {int(m.body_parentid[b]) for b in bodies}
-    bodies = [b for b in bodies if not (b in ancestors and _has_tip_descendant(m, b, bodies))]
+    bodies = [b for b in bodies if not _has_tip_descendant(m, b, bodies)]
     if bodies:
         return [_body_tip(m, b) for b in bodies]
     geoms = [g for g in range(m.ngeom) if "tip" in _name(m, _GEOM, g).lower()]
@@ -159,7 +158,8 @@ def _body_tip(m: mujoco.MjModel, body: int) -> Fingertip:
     return Fingertip(_name(m, _BODY, body), "body", body, None, tuple(colliding or geoms))
 
 
-def _has_tip_descendant(m, body, tips) -> bool:
+def _has_tip_descendant(m: mujoco.MjModel, body: int, tips: list[int]) -> bool:
+    """Whether another of ``tips`` lies below ``body``."""
     for other in tips:
         b = int(m.body_parentid[other])
         while b != 0:

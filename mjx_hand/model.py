@@ -379,15 +379,19 @@ def _check_position_servo(m: mujoco.MjModel, actuator: int, joint: int) -> None:
     bias = m.actuator_biasprm[actuator, :3]
     problems = []
     if m.actuator_dyntype[actuator] != int(mujoco.mjtDyn.mjDYN_NONE):
-        problems.append(f"it has activation dynamics ({mujoco.mjtDyn(m.actuator_dyntype[actuator]).name})")
+        problems.append(
+            f"it has activation dynamics ({mujoco.mjtDyn(m.actuator_dyntype[actuator]).name})"
+        )
     if m.actuator_gaintype[actuator] != int(mujoco.mjtGain.mjGAIN_FIXED):
         problems.append(f"gaintype is {mujoco.mjtGain(m.actuator_gaintype[actuator]).name}")
     if m.actuator_biastype[actuator] != int(mujoco.mjtBias.mjBIAS_AFFINE):
         problems.append(
-            f"biastype is {mujoco.mjtBias(m.actuator_biastype[actuator]).name} (a motor or velocity actuator?)"
+            f"biastype is {mujoco.mjtBias(m.actuator_biastype[actuator]).name} (a motor?)"
         )
     elif kp <= 0 or bias[0] != 0 or abs(bias[1] + kp) > 1e-9 * max(1.0, kp) or bias[2] > 0:
-        problems.append(f"gainprm[0] = {kp:g} and biasprm[:3] = {[float(x) for x in np.round(bias, 12)]} are not kp and [0, -kp, -kv]")
+        problems.append(
+            f"gainprm[0] = {kp:g} and biasprm[:3] = {[float(x) for x in np.round(bias, 12)]} are not kp and [0, -kp, -kv]"
+        )
     gear = m.actuator_gear[actuator]
     if gear[0] != 1.0:
         problems.append(f"gear is {gear[0]:g}, not 1 (ctrl would not be the joint angle)")

@@ -18,10 +18,17 @@ and places it.
   object's top. ``hand_pos`` / ``hand_quat`` place the hand model's world
   frame instead.
 - **Object.** A free body ``object`` (geom ``object_geom``): sphere, cylinder
-  or box, resting on the table under the palm.
+  or box, resting on the table under the palm. The object and table have the
+  embedded hand's contact parameters (solref 0.005, solimp 0.985/0.997).
 - **Table.** A plane ``table`` at ``z = 0``. Contact filtering by collision
   bits: the table gets a bit no hand geom uses, the object every hand bit and
   the table's, so the hand touches the object but never the table.
+- **Self-collision** off by default (``self_collision=False``), as on the
+  embedded hand: each colliding hand geom's ``contype`` bits move to its
+  ``conaffinity``, so hand geoms never collide with each other and still
+  collide with the object. MJX allocates constraint rows for every geom pair
+  that may collide, so a hand's self-collision pairs cost compile and run
+  time in every rollout.
 - **Mount.** ``mount="mocap"``: a mocap body ``mount`` at the hand root's pose
   and a weld ``hand_to_mount`` (the root gets a free joint ``hand_free`` if it
   has none), so moving the mocap body lifts the hand with real velocities (the
@@ -42,6 +49,10 @@ from mjx_hand.model import OBJECT_SHAPES, _common_root, compile_spec, read_spec
 
 DEFAULT_OBJECT_SIZES = {"sphere": (0.04,), "cylinder": (0.035, 0.045), "box": (0.035, 0.035, 0.035)}
 MOUNTS = ("mocap", "fixed", None)
+# The table's and object's contact parameters: the embedded hand's (stiff, high
+# impedance; see the comment in mjx_hand/assets/three_finger_hand.xml). MuJoCo
+# mixes them with the hand geom's in each contact.
+_SOLREF, _SOLIMP = [0.005, 1.0], [0.985, 0.997, 0.001, 0.5, 2.0]
 _NAMES = {
     "body": ("object", "mount"),
     "geom": ("table", "object_geom"),
@@ -64,6 +75,7 @@ def scene(
     hand_pos: tuple[float, float, float] | None = None,
     hand_quat: tuple[float, float, float, float] | None = None,
     clearance: float = 0.01,
+    self_collision: bool = False,
 ) -> mujoco.MjSpec:
     """A scene around ``hand`` for :meth:`mjx_hand.Hand.load` (see the module docstring).
 
@@ -82,6 +94,7 @@ def scene(
       hand_pos, hand_quat: (3,) [m] and (4,) (w, x, y, z): the frame the hand
         model's world is placed in; each replaces the inferred one.
       clearance: gap between the palm and the object's top [m].
+      self_collision: keep the hand's collisions with itself as authored.
 
     Returns:
       The scene's ``mujoco.MjSpec``: pass it to ``Hand.load``; ``spec.to_xml()``
@@ -122,7 +135,14 @@ def scene(
     size = _object_size(object, object_size)
     half_height = 0.0 if object is None else (size[0] if object == "sphere" else size[-1])
     rotation, translation = _placement(
-        m, [tip.site for tip in tips], palm, palm_normal, hand_pos, hand_quat, clearance, half_height
+        m,
+        [tip.site for tip in tips],
+        palm,
+        palm_normal,
+        hand_pos,
+        hand_quat,
+        clearance,
+        half_height,
     )
     frame = spec.worldbody.add_frame(pos=translation, quat=_quat(rotation))
     root_spec = spec.body(root_name)
@@ -133,6 +153,11 @@ def scene(
     for key in list(spec.keys):
         spec.delete(key)
 
+    if not self_collision:
+        for geom in spec.geoms:
+            if geom.contype or geom.conaffinity:
+                geom.conaffinity, geom.contype = geom.conaffinity | geom.contype, 0
+        m = compile_spec(spec)
     hand_bits = int(np.bitwise_or.reduce(np.concatenate([m.geom_contype, m.geom_conaffinity])))
     free_bits = [b for b in range(32) if not hand_bits >> b & 1]
     if (table or object is not None) and not free_bits:
@@ -146,6 +171,7 @@ def scene(
         world.add_geom(
             name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.5, 0.5, 0.01],
             contype=table_bit, conaffinity=table_bit, rgba=[0.6, 0.5, 0.4, 1],
+            solref=_SOLREF, solimp=_SOLIMP,
         )  # fmt: skip
     if object is not None:
         body = world.add_body(name="object", pos=[0.0, 0.0, half_height])
@@ -154,7 +180,7 @@ def scene(
             name="object_geom", type=OBJECT_SHAPES[object], size=size, mass=object_mass,
             friction=[object_friction, 0.005, 0.0001], condim=3,
             contype=hand_conaffinity | table_bit, conaffinity=hand_contype | table_bit,
-            rgba=[0.2, 0.6, 0.9, 1],
+            rgba=[0.2, 0.6, 0.9, 1], solref=_SOLREF, solimp=_SOLIMP,
         )  # fmt: skip
     free = [j for j in root_spec.joints if j.type == mujoco.mjtJoint.mjJNT_FREE]
     if mount == "mocap":
@@ -170,10 +196,16 @@ def scene(
         )  # fmt: skip
         if not free:
             root_spec.add_freejoint(name="hand_free")
-        spec.add_equality(
+        weld = spec.add_equality(
             type=mujoco.mjtEq.mjEQ_WELD, name="hand_to_mount", name1="mount", name2=root_name,
             objtype=mujoco.mjtObj.mjOBJ_BODY, solref=[0.005, 1.0],
         )  # fmt: skip
+        # A weld's data: anchor (3), relative pose (3 + 4; a zero quaternion means "as
+        # at qpos0"), torque scale. MjSpec's default data is the joint equality's
+        # (0, 1, 0, ...), which as a weld would put the anchor 1 m off the mount.
+        data = np.zeros(len(weld.data))
+        data[10] = 1.0
+        weld.data = data
     elif mount == "fixed":
         for joint in free:
             spec.delete(joint)
@@ -301,7 +333,9 @@ def _carry_key(spec, old, new, name, qpos, mpos, mquat) -> None:
             out[target : target + width] = qpos[start : start + width]
         key.qpos = out
     if len(mpos) or len(mquat):
-        positions = np.array(new.body_pos[new.body_mocapid >= 0]) if new.nmocap else np.zeros((0, 3))
+        positions = (
+            np.array(new.body_pos[new.body_mocapid >= 0]) if new.nmocap else np.zeros((0, 3))
+        )
         quats = np.array(new.body_quat[new.body_mocapid >= 0]) if new.nmocap else np.zeros((0, 4))
         order = np.argsort(new.body_mocapid[new.body_mocapid >= 0])
         positions, quats = positions[order], quats[order]

@@ -35,6 +35,13 @@ def body(m, name):
     return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
 
 
+def collide(m, a, b):
+    """Whether geoms a and b may collide by their collision bits."""
+    return bool(m.geom_contype[a] & m.geom_conaffinity[b]) or bool(
+        m.geom_contype[b] & m.geom_conaffinity[a]
+    )
+
+
 def forward(hand, qpos=None):
     m = hand.mj_model
     d = mujoco.MjData(m)
@@ -54,7 +61,15 @@ def scenes():
 
 @pytest.fixture(scope="module")
 def tasks(scenes):
-    return {name: mjx_hand.default_task(hand) for name, hand in scenes.items()}
+    """name -> default_task of that hand's scene, solved when first asked for."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = mjx_hand.default_task(scenes[name])
+        return cache[name]
+
+    return get
 
 
 # --------------------------------------------------------------------- loading, C MuJoCo only
@@ -74,7 +89,12 @@ def test_bare_hands_load_as_shipped():
     assert allegro.palm_body_id == body(m, "palm")
 
     leap = mjx_hand.Hand.load(LEAP)
-    assert leap.num_joints == 16 and leap.joint_names[:4] == ("if_mcp", "if_rot", "if_pip", "if_dip")
+    assert leap.num_joints == 16 and leap.joint_names[:4] == (
+        "if_mcp",
+        "if_rot",
+        "if_pip",
+        "if_dip",
+    )
     assert leap.fingertip_names == ("if_tip", "mf_tip", "rf_tip", "th_tip")
     m = leap.mj_model
     assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
@@ -85,10 +105,12 @@ def test_bare_hands_load_as_shipped():
     # The sphere's far end, away from its body's origin: centre + radius along it.
     centre = np.array([0.0, 0.026, -0.002])
     np.testing.assert_allclose(
-        m.site_pos[leap.fingertip_site_ids[0]], centre + 0.011 * centre / np.linalg.norm(centre), atol=1e-12
+        m.site_pos[leap.fingertip_site_ids[0]],
+        centre + 0.011 * centre / np.linalg.norm(centre),
+        atol=1e-12,
     )
     # The general actuators' gains are read as position servos.
-    np.testing.assert_allclose(-m.actuator_biasprm[leap.actuator_ids[:2], 1], [8.0, 4.0])
+    np.testing.assert_allclose(-m.actuator_biasprm[leap.actuator_ids[:2], 1], [16.0, 8.0])
 
 
 def test_fingertips_by_name_site_body_or_geom():
@@ -103,6 +125,15 @@ def test_fingertips_by_name_site_body_or_geom():
     again = mjx_hand.Hand.load(mjx_hand.scene(ALLEGRO), fingertips=("ff_tip", "th_tip"))
     assert again.fingertip_names == ("ff_tip", "th_tip")
     assert again.num_fingertips == 2 and allegro.num_fingertips == 4
+    # Nested tip bodies: the deepest is the fingertip; a sphere centred on its
+    # body's origin has its far end away from the parent (+z here).
+    pad = '<body name="ff_tip_pad" pos="0 0 0.01"><geom type="sphere" size="0.005"/></body>'
+    tip_geom = '<geom class="tip" fromto="0 0 0 0 0 0.008" size="0.011" mass="0.01"/>'
+    nested = mjx_hand.Hand.load(open(ALLEGRO).read().replace(tip_geom, tip_geom + pad, 1))
+    assert nested.fingertip_names == ("ff_tip_pad", "mf_tip", "rf_tip", "th_tip")
+    np.testing.assert_allclose(
+        nested.mj_model.site_pos[nested.fingertip_site_ids[0]], [0, 0, 0.005], atol=1e-12
+    )
 
 
 def test_scene_places_the_palm_over_the_object(scenes):
@@ -118,14 +149,21 @@ def test_scene_places_the_palm_over_the_object(scenes):
         np.testing.assert_allclose(d.xpos[palm][:2], centre[:2], atol=1e-9)
         np.testing.assert_allclose(centre, [0, 0, 0.04], atol=1e-9)
         # The palm's collision geoms end the clearance (10 mm) above the object's top.
-        pads = [g for g in range(m.ngeom) if m.geom_bodyid[g] == palm and m.geom_contype[g]]
+        pads = [g for g in range(m.ngeom) if m.geom_bodyid[g] == palm and m.geom_conaffinity[g]]
         lowest = min(
-            d.geom_xpos[g][2] - np.abs(d.geom_xmat[g].reshape(3, 3)[2]) @ m.geom_size[g] for g in pads
+            d.geom_xpos[g][2] - np.abs(d.geom_xmat[g].reshape(3, 3)[2]) @ m.geom_size[g]
+            for g in pads
         )
         np.testing.assert_allclose(lowest, 0.08 + 0.01, atol=1e-9)
         # The mocap mount and its weld; the palm moves with the mount.
         assert hand.palm_mocap_id == 0 and m.body(hand.palm_body_id).name == "mount"
         assert m.eq(0).name == "hand_to_mount" and m.eq_type[0] == mujoco.mjtEq.mjEQ_WELD
+        np.testing.assert_array_equal(m.eq_data[0, :3], 0.0)  # anchored at the mount
+        held = mujoco.MjData(m)
+        held.qpos[:] = hand.qpos0
+        held.ctrl[hand.actuator_ids] = hand.qpos0[hand.qpos_ids]
+        mujoco.mj_step(m, held, nstep=100)  # 0.2 s: the weld holds the hand up
+        assert abs(held.xpos[palm][2] - d.xpos[palm][2]) < 1e-4
         # At rest, only the object touches anything (the table).
         assert {(m.geom(c.geom1).name, m.geom(c.geom2).name) for c in d.contact[: d.ncon]} == {
             ("table", "object_geom")
@@ -133,15 +171,13 @@ def test_scene_places_the_palm_over_the_object(scenes):
         # Contact filtering: the table never collides with the hand; the object does.
         table, obj = m.geom("table").id, m.geom("object_geom").id
 
-        def collide(a, b):
-            return bool(m.geom_contype[a] & m.geom_conaffinity[b]) or bool(
-                m.geom_contype[b] & m.geom_conaffinity[a]
-            )
-
         hand_geoms = [g for g in range(m.ngeom) if g not in (table, obj) and m.geom_bodyid[g] != 0]
         colliding = [g for g in hand_geoms if m.geom_contype[g] or m.geom_conaffinity[g]]
-        assert colliding and not any(collide(g, table) for g in hand_geoms)
-        assert all(collide(g, obj) for g in colliding) and collide(obj, table)
+        assert colliding and not any(collide(m, g, table) for g in hand_geoms)
+        assert not any(
+            collide(m, a, b) for a in hand_geoms for b in hand_geoms
+        )  # self_collision=False
+        assert all(collide(m, g, obj) for g in colliding) and collide(m, obj, table)
 
 
 def test_scene_keeps_the_hands_physics_options(scenes):
@@ -164,9 +200,16 @@ def test_scene_options_and_errors():
     # Placement given by the caller: the hand model's world frame at hand_pos / hand_quat.
     placed = mjx_hand.scene(ALLEGRO, hand_pos=(0.0, 0.1, 0.2), hand_quat=(1.0, 0.0, 0.0, 0.0))
     placed_hand = mjx_hand.Hand.load(placed)
-    np.testing.assert_allclose(forward(placed_hand).xpos[body(placed_hand.mj_model, "palm")], [0, 0.1, 0.5])
-    bare = mjx_hand.Hand.load(mjx_hand.scene(LEAP, object=None, table=False, mount=None))
+    np.testing.assert_allclose(
+        forward(placed_hand).xpos[body(placed_hand.mj_model, "palm")], [0, 0.1, 0.5]
+    )
+    bare = mjx_hand.Hand.load(
+        mjx_hand.scene(LEAP, object=None, table=False, mount=None, self_collision=True)
+    )
     assert bare.object_body_id is None and bare.mj_model.nq == 16
+    authored = mjx_hand.Hand.load(LEAP).mj_model
+    np.testing.assert_array_equal(bare.mj_model.geom_contype, authored.geom_contype)
+    np.testing.assert_array_equal(bare.mj_model.geom_conaffinity, authored.geom_conaffinity)
     with pytest.raises(ValueError, match=r"mount 'rail' must be one of"):
         mjx_hand.scene(ALLEGRO, mount="rail")
     with pytest.raises(ValueError, match=r"object 'cone' must be one of"):
@@ -179,12 +222,19 @@ def test_scene_options_and_errors():
 
 
 def test_scene_of_a_floating_base_and_a_keyframe():
-    text = open(LEAP).read().replace(
-        '<body name="palm" childclass="leap" pos="0 0 0.3">',
-        '<body name="palm" childclass="leap" pos="0 0 0.3"><freejoint name="root"/>',
+    text = (
+        open(LEAP)
+        .read()
+        .replace(
+            '<body name="palm" childclass="leap" pos="0 0 0.3">',
+            '<body name="palm" childclass="leap" pos="0 0 0.3"><freejoint name="root"/>',
+        )
     )
     home = " ".join(["0.3"] * 16)
-    text = text.replace("</mujoco>", f'<keyframe><key name="home" qpos="0 0 0.3 1 0 0 0 {home}"/></keyframe></mujoco>')
+    text = text.replace(
+        "</mujoco>",
+        f'<keyframe><key name="home" qpos="0 0 0.3 1 0 0 0 {home}"/></keyframe></mujoco>',
+    )
     floating = mjx_hand.Hand.load(text)
     assert floating.object_body_id is None  # the free palm is the hand's, not an object
     assert floating.palm_body_id == body(floating.mj_model, "palm")
@@ -195,14 +245,18 @@ def test_scene_of_a_floating_base_and_a_keyframe():
     assert m.nkey == 1 and m.key(0).name == "home"
     np.testing.assert_allclose(hand.qpos0[hand.qpos_ids], 0.3)  # carried over by name
     d = forward(hand)
-    np.testing.assert_allclose(d.xpos[body(m, "palm")][:2], d.xpos[hand.object_body_id][:2], atol=1e-9)
+    np.testing.assert_allclose(
+        d.xpos[body(m, "palm")][:2], d.xpos[hand.object_body_id][:2], atol=1e-9
+    )
 
 
 def test_couplings_by_joint_equality_and_tendon():
     text = open(ALLEGRO).read()
-    coupled = text.replace(
-        '<position name="ffa3" joint="ffj3" ctrlrange="-0.2 1.6" kp="3" forcerange="-0.4 0.4"/>', ""
-    ).replace("</mujoco>", '<equality><joint joint1="ffj3" joint2="ffj2" polycoef="0 0.8 0 0 0"/></equality></mujoco>')
+    without = "\n".join(line for line in text.splitlines() if 'name="ffa3"' not in line)
+    coupled = without.replace(
+        "</mujoco>",
+        '<equality><joint joint1="ffj3" joint2="ffj2" polycoef="0 0.8 0 0 0"/></equality></mujoco>',
+    )
     assert coupled != text
     hand = mjx_hand.Hand.load(coupled)
     m = hand.mj_model
@@ -237,7 +291,9 @@ def test_no_fingertips_lists_the_candidates():
     assert "no fingertip sites found" in message and "pass fingertips=" in message
     assert "leaf bodies: [ff_end, mf_end, rf_end, th_end]" in message, message
     assert "sites: []" in message and "geoms: [palm_shell, palm_pad]" in message, message
-    with pytest.raises(ValueError, match=r"fingertip site 'ff_nail' is not in the model.*leaf bodies: \[ff_end"):
+    with pytest.raises(
+        ValueError, match=r"fingertip site 'ff_nail' is not in the model.*leaf bodies: \[ff_end"
+    ):
         mjx_hand.Hand.load(text, fingertips=("ff_nail",))
     with pytest.raises(ValueError, match=r"no fingertip sites found"):
         mjx_hand.scene(text)
@@ -247,16 +303,24 @@ def test_no_fingertips_lists_the_candidates():
     "actuator, reason",
     [
         ('<motor name="ffa1" joint="ffj1" ctrlrange="-1 1"/>', r"biastype is mjBIAS_NONE"),
-        ('<velocity name="ffa1" joint="ffj1" kv="1"/>', r"gainprm\[0\] = 1 and biasprm\[:3\] = \[0.0, 0.0, -1.0\] are not kp and \[0, -kp, -kv\]"),
+        (
+            '<velocity name="ffa1" joint="ffj1" kv="1"/>',
+            r"gainprm\[0\] = 1 and biasprm\[:3\] = \[0.0, 0.0, -1.0\] are not kp and \[0, -kp, -kv\]",
+        ),
         ('<position name="ffa1" joint="ffj1" kp="6" gear="2"/>', r"gear is 2, not 1"),
-        ('<position name="ffa1" joint="ffj1" kp="6" timeconst="0.01"/>', r"it has activation dynamics \(mjDYN_FILTEREXACT\)"),
+        (
+            '<position name="ffa1" joint="ffj1" kp="6" timeconst="0.01"/>',
+            r"it has activation dynamics \(mjDYN_FILTEREXACT\)",
+        ),
     ],
 )
 def test_an_actuator_that_is_not_a_position_servo_is_named(actuator, reason):
     text = open(ALLEGRO).read()
     bad = text.replace('<position name="ffa1" joint="ffj1" ctrlrange="-0.2 1.6"/>', actuator)
     assert bad != text
-    with pytest.raises(ValueError, match=r"actuator 'ffa1' of joint 'ffj1' is not a position servo: " + reason):
+    with pytest.raises(
+        ValueError, match=r"actuator 'ffa1' of joint 'ffj1' is not a position servo: " + reason
+    ):
         mjx_hand.Hand.load(bad)
 
 
@@ -267,7 +331,10 @@ def test_general_actuator_without_a_servo_bias_is_named():
         '<general name="th_axl" class="leap" joint="th_axl" ctrlrange="-0.8 0.8" biastype="none"/>',
     )
     assert bad != text
-    with pytest.raises(ValueError, match=r"actuator 'th_axl' of joint 'th_axl' is not a position servo: biastype is mjBIAS_NONE"):
+    with pytest.raises(
+        ValueError,
+        match=r"actuator 'th_axl' of joint 'th_axl' is not a position servo: biastype is mjBIAS_NONE",
+    ):
         mjx_hand.Hand.load(bad)
 
 
@@ -275,11 +342,16 @@ TETRAHEDRON = "v 0 0 0\nv 0.02 0 0\nv 0 0.02 0\nv 0 0 0.02\nf 1 3 2\nf 1 2 4\nf 
 
 
 def test_meshes_load_beside_the_file_and_a_missing_one_is_named(tmp_path):
-    text = open(LEAP).read().replace(
-        "<worldbody>", '<asset><mesh name="shell" file="parts/shell.obj"/></asset><worldbody>'
-    ).replace(
-        '<geom name="palm_visual" type="box" size="0.05 0.05 0.012" mass="0.35"/>',
-        '<geom name="palm_visual" type="mesh" mesh="shell" mass="0.35"/>',
+    text = (
+        open(LEAP)
+        .read()
+        .replace(
+            "<worldbody>", '<asset><mesh name="shell" file="parts/shell.obj"/></asset><worldbody>'
+        )
+        .replace(
+            '<geom name="palm_visual" type="box" size="0.05 0.05 0.012" mass="0.35"/>',
+            '<geom name="palm_visual" type="mesh" mesh="shell" mass="0.35"/>',
+        )
     )
     (tmp_path / "parts").mkdir()
     (tmp_path / "parts" / "shell.obj").write_text(TETRAHEDRON)
@@ -291,7 +363,10 @@ def test_meshes_load_beside_the_file_and_a_missing_one_is_named(tmp_path):
     assert in_scene.mj_model.nmesh == 1 and in_scene.object_body_id is not None
     os.remove(tmp_path / "parts" / "shell.obj")
     for load in (lambda: mjx_hand.Hand.load(str(path)), lambda: mjx_hand.scene(str(path))):
-        with pytest.raises(ValueError, match=r"mesh 'shell': file 'parts/shell.obj' not found \(looked for .*parts/shell.obj\)"):
+        with pytest.raises(
+            ValueError,
+            match=r"mesh 'shell': file 'parts/shell.obj' not found \(looked for .*parts/shell.obj\)",
+        ):
             load()
 
 
@@ -304,7 +379,8 @@ def test_ik_reaches_reachable_targets(scenes, name):
     m = hand.mj_model
     rng = np.random.default_rng(1)
     lower, upper = hand.joint_ranges[:, 0], hand.joint_ranges[:, 1]
-    q_true = rng.uniform(lower + 0.2 * (upper - lower), upper - 0.2 * (upper - lower), (4, 16))
+    # Batch 2, as default_task solves (approach, grasp): the same compiled program.
+    q_true = rng.uniform(lower + 0.2 * (upper - lower), upper - 0.2 * (upper - lower), (2, 16))
     d = mujoco.MjData(m)
     targets = []
     for q in q_true:
@@ -312,7 +388,7 @@ def test_ik_reaches_reachable_targets(scenes, name):
         mujoco.mj_kinematics(m, d)
         targets.append(d.site_xpos[hand.fingertip_site_ids].copy())
     result = mjx_hand.solve_ik(hand, np.stack(targets), iterations=IK_ITERATIONS)
-    assert result.residual.shape == (4, 4)
+    assert result.residual.shape == (2, 4)
     assert np.all(np.asarray(result.residual) < 1e-3), result.residual  # under 1 mm
     q = np.asarray(result.q)
     assert np.all((q >= lower - 1e-6) & (q <= upper + 1e-6))
@@ -320,12 +396,14 @@ def test_ik_reaches_reachable_targets(scenes, name):
 
 @pytest.mark.parametrize("name", ["allegro", "leap"])
 def test_default_task_puts_a_fingertip_on_the_object_each(scenes, tasks, name):
-    hand, task = scenes[name], tasks[name]
+    hand, task = scenes[name], tasks(name)
     assert task.points.shape == (3, 16) and task.targets.shape == (4, 3)
     assert np.all(np.asarray(task.residual[1]) < 1e-3), task.residual  # the grasp pose: < 1 mm
     d = forward(hand)
     centre = d.xpos[hand.object_body_id]
-    np.testing.assert_allclose(np.linalg.norm(task.targets - centre, axis=1), 0.04 - 0.002, atol=1e-6)
+    np.testing.assert_allclose(
+        np.linalg.norm(task.targets - centre, axis=1), 0.04 - 0.002, atol=1e-6
+    )
     # Spread over the surface: no two targets closer than a fingertip's width.
     gaps = np.linalg.norm(task.targets[:, None] - task.targets[None], axis=-1)
     assert np.min(gaps[~np.eye(4, dtype=bool)]) > 0.022
@@ -341,25 +419,38 @@ def task_plans(task):
 
 @pytest.fixture(scope="module")
 def rolled(scenes, tasks):
-    out = {}
-    for name, hand in scenes.items():
-        plans = task_plans(tasks[name])
-        horizon = float(np.max(np.asarray(plans.duration))) + 0.1
-        out[name] = (
-            plans,
-            horizon,
-            mjx_hand.rollout(hand, plans, ctrl_dt=CTRL_DT, horizon=horizon, stride=STRIDE),
-        )
-    return out
+    """name -> (plans, horizon, rollout), each hand's rollout compiled when first asked for."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            plans = task_plans(tasks(name))
+            frame = STRIDE * CTRL_DT  # the horizon: whole frames, 0.1 s past the slower plan
+            horizon = frame * int(
+                np.ceil((float(np.max(np.asarray(plans.duration))) + 0.1) / frame)
+            )
+            out = mjx_hand.rollout(
+                scenes[name], plans, ctrl_dt=CTRL_DT, horizon=horizon, stride=STRIDE
+            )
+            cache[name] = (plans, horizon, out)
+        return cache[name]
+
+    return get
 
 
 @pytest.mark.parametrize("name", ["allegro", "leap"])
 def test_rollout_tracks_its_plan_and_grasps(scenes, rolled, name):
-    plans, horizon, out = rolled[name]
-    assert out.q.shape == (2, int(round(horizon / CTRL_DT)) // STRIDE, 16)
+    plans, horizon, out = rolled(name)
+    assert out.q.shape == (2, int(round(horizon / CTRL_DT / STRIDE)), 16)
     assert not np.any(out.diverged)
-    moving = np.asarray(out.time) <= float(np.min(np.asarray(plans.duration)))
-    assert np.max(np.asarray(out.tracking_error)[:, moving]) < 0.1, np.max(out.tracking_error)
+    # In free motion (before any fingertip touches the object) within 0.05 rad...
+    force = np.asarray(out.contact_force)  # (2, K, F)
+    for b in range(2):
+        free = ~np.logical_or.accumulate(np.any(force[b] > 0, axis=-1))
+        assert 5 <= np.sum(free) and np.max(np.asarray(out.tracking_error)[b, free]) < 0.05
+    # ... and at the end each fingertip pushes on the object, which stops the
+    # fingers short of the grasp pose (its targets lie 2 mm inside the object).
+    np.testing.assert_allclose(out.q[:, -1], np.asarray(plans.points[:, -1]), atol=0.15)
     force = np.asarray(out.contact_force[:, -1])  # (2, F) at the end: every fingertip pushes
     assert np.all(force > 0.0), force
 
@@ -367,12 +458,12 @@ def test_rollout_tracks_its_plan_and_grasps(scenes, rolled, name):
 @pytest.mark.parametrize("name", ["allegro", "leap"])
 def test_rollout_matches_cpu_mujoco_through_contact(scenes, rolled, name):
     hand = scenes[name]
-    plans, horizon, out = rolled[name]
+    plans, horizon, out = rolled(name)
     m = hand.mj_model
     substeps = int(round(CTRL_DT / m.opt.timestep))
     for b in range(2):
         plan_b = jax.tree.map(lambda x, b=b: x[b], plans)
-        reference = lspb_jax.realtime_stream(plan_b, CTRL_DT, int(round(horizon / CTRL_DT)))
+        reference = lspb_jax.realtime_stream(plan_b, CTRL_DT, out.q.shape[1] * STRIDE)
         d = mujoco.MjData(m)
         d.qpos[:] = np.asarray(hand.full_qpos(np.asarray(plan_b.points[0])))
         d.ctrl[hand.actuator_ids] = np.asarray(plan_b.points[0])
@@ -382,7 +473,13 @@ def test_rollout_matches_cpu_mujoco_through_contact(scenes, rolled, name):
             d.ctrl[hand.actuator_ids] = np.asarray(reference.q[k])
             for _ in range(substeps):
                 mujoco.mj_step(m, d)
-            touching = max(touching, sum(hand.object_body_id in (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]) for c in d.contact[: d.ncon]))
+            touching = max(
+                touching,
+                sum(
+                    hand.object_body_id in (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2])
+                    for c in d.contact[: d.ncon]
+                ),
+            )
             if (k + 1) % STRIDE == 0:
                 recorded.append(
                     (
@@ -394,4 +491,6 @@ def test_rollout_matches_cpu_mujoco_through_contact(scenes, rolled, name):
         assert touching >= 4  # the table and the fingertips: through contact
         for i, field in enumerate(("q", "fingertips", "object_pos")):
             cpu = np.array([r[i] for r in recorded])
-            np.testing.assert_allclose(getattr(out, field)[b], cpu, atol=AGREEMENT, err_msg=f"{name} {field} {b}")
+            np.testing.assert_allclose(
+                getattr(out, field)[b], cpu, atol=AGREEMENT, err_msg=f"{name} {field} {b}"
+            )

@@ -15,13 +15,13 @@
 -->
 <mujoco model="allegro_style_hand">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" iterations="4" ls_iterations="6"/>
+  <option timestep="0.002"/>
 
   <default>
-    <joint damping="0.1" armature="0.002"/>
+    <joint damping="0.03" armature="0.002"/>
     <geom contype="1" conaffinity="1" condim="3" friction="1 0.005 0.0001"
           solref="0.005 1" solimp="0.985 0.997 0.001" rgba="0.2 0.2 0.2 1"/>
-    <position kp="6" forcerange="-1 1"/>
+    <position kp="10" forcerange="-1.5 1.5"/>
     <default class="visual">
       <geom group="1" contype="0" conaffinity="0"/>
     </default>
@@ -138,19 +138,19 @@
   <actuator>
     <position name="ffa0" joint="ffj0" ctrlrange="-0.6 0.6"/>
     <position name="ffa1" joint="ffj1" ctrlrange="-0.2 1.6"/>
-    <position name="ffa2" joint="ffj2" ctrlrange="-0.2 1.6" kp="4" forcerange="-0.6 0.6"/>
-    <position name="ffa3" joint="ffj3" ctrlrange="-0.2 1.6" kp="3" forcerange="-0.4 0.4"/>
+    <position name="ffa2" joint="ffj2" ctrlrange="-0.2 1.6" kp="6" forcerange="-0.9 0.9"/>
+    <position name="ffa3" joint="ffj3" ctrlrange="-0.2 1.6" kp="4" forcerange="-0.6 0.6"/>
     <position name="mfa0" joint="mfj0" ctrlrange="-0.6 0.6"/>
     <position name="mfa1" joint="mfj1" ctrlrange="-0.2 1.6"/>
-    <position name="mfa2" joint="mfj2" ctrlrange="-0.2 1.6" kp="4" forcerange="-0.6 0.6"/>
-    <position name="mfa3" joint="mfj3" ctrlrange="-0.2 1.6" kp="3" forcerange="-0.4 0.4"/>
+    <position name="mfa2" joint="mfj2" ctrlrange="-0.2 1.6" kp="6" forcerange="-0.9 0.9"/>
+    <position name="mfa3" joint="mfj3" ctrlrange="-0.2 1.6" kp="4" forcerange="-0.6 0.6"/>
     <position name="rfa0" joint="rfj0" ctrlrange="-0.6 0.6"/>
     <position name="rfa1" joint="rfj1" ctrlrange="-0.2 1.6"/>
-    <position name="rfa2" joint="rfj2" ctrlrange="-0.2 1.6" kp="4" forcerange="-0.6 0.6"/>
-    <position name="rfa3" joint="rfj3" ctrlrange="-0.2 1.6" kp="3" forcerange="-0.4 0.4"/>
-    <position name="tha0" joint="thj0" ctrlrange="-0.6 0.6" kp="10" forcerange="-2 2"/>
+    <position name="rfa2" joint="rfj2" ctrlrange="-0.2 1.6" kp="6" forcerange="-0.9 0.9"/>
+    <position name="rfa3" joint="rfj3" ctrlrange="-0.2 1.6" kp="4" forcerange="-0.6 0.6"/>
+    <position name="tha0" joint="thj0" ctrlrange="-0.6 0.6" kp="15" forcerange="-3 3"/>
     <position name="tha1" joint="thj1" ctrlrange="-0.8 0.8"/>
-    <position name="tha2" joint="thj2" ctrlrange="-0.2 1.6" kp="10" forcerange="-2 2"/>
-    <position name="tha3" joint="thj3" ctrlrange="-0.2 1.8" kp="6" forcerange="-1 1"/>
+    <position name="tha2" joint="thj2" ctrlrange="-0.2 1.6" kp="15" forcerange="-3 3"/>
+    <position name="tha3" joint="thj3" ctrlrange="-0.2 1.8" kp="10" forcerange="-1.5 1.5"/>
   </actuator>
 </mujoco>

@@ -15,14 +15,13 @@
 -->
 <mujoco model="leap_style_hand">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"
-          iterations="4" ls_iterations="6"/>
+  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>
 
   <default>
     <default class="leap">
-      <joint damping="0.05" armature="0.001" frictionloss="0.001"/>
+      <joint damping="0.01" armature="0.001" frictionloss="0.001"/>
       <geom contype="0" conaffinity="0" group="2" rgba="0.15 0.15 0.15 1"/>
-      <general biastype="affine" gainprm="4" biasprm="0 -4 -0.1" forcerange="-0.9 0.9"/>
+      <general biastype="affine" gainprm="8" biasprm="0 -8 -0.04" forcerange="-1.35 1.35"/>
       <default class="collide">
         <geom contype="1" conaffinity="1" group="3" condim="3" friction="1 0.005 0.0001"
               solref="0.005 1" solimp="0.985 0.997 0.001"/>
@@ -122,21 +121,21 @@
   </contact>
 
   <actuator>
-    <general name="if_mcp" class="leap" joint="if_mcp" ctrlrange="-0.3 1.8" gainprm="8" biasprm="0 -8 -0.2" forcerange="-1.5 1.5"/>
+    <general name="if_mcp" class="leap" joint="if_mcp" ctrlrange="-0.3 1.8" gainprm="16" biasprm="0 -16 -0.08" forcerange="-2.25 2.25"/>
     <general name="if_rot" class="leap" joint="if_rot" ctrlrange="-0.5 0.5"/>
     <general name="if_pip" class="leap" joint="if_pip" ctrlrange="-0.3 1.7"/>
-    <general name="if_dip" class="leap" joint="if_dip" ctrlrange="-0.3 1.6" gainprm="3" biasprm="0 -3 -0.06" forcerange="-0.5 0.5"/>
-    <general name="mf_mcp" class="leap" joint="mf_mcp" ctrlrange="-0.3 1.8" gainprm="8" biasprm="0 -8 -0.2" forcerange="-1.5 1.5"/>
+    <general name="if_dip" class="leap" joint="if_dip" ctrlrange="-0.3 1.6" gainprm="6" biasprm="0 -6 -0.024" forcerange="-0.75 0.75"/>
+    <general name="mf_mcp" class="leap" joint="mf_mcp" ctrlrange="-0.3 1.8" gainprm="16" biasprm="0 -16 -0.08" forcerange="-2.25 2.25"/>
     <general name="mf_rot" class="leap" joint="mf_rot" ctrlrange="-0.5 0.5"/>
     <general name="mf_pip" class="leap" joint="mf_pip" ctrlrange="-0.3 1.7"/>
-    <general name="mf_dip" class="leap" joint="mf_dip" ctrlrange="-0.3 1.6" gainprm="3" biasprm="0 -3 -0.06" forcerange="-0.5 0.5"/>
-    <general name="rf_mcp" class="leap" joint="rf_mcp" ctrlrange="-0.3 1.8" gainprm="8" biasprm="0 -8 -0.2" forcerange="-1.5 1.5"/>
+    <general name="mf_dip" class="leap" joint="mf_dip" ctrlrange="-0.3 1.6" gainprm="6" biasprm="0 -6 -0.024" forcerange="-0.75 0.75"/>
+    <general name="rf_mcp" class="leap" joint="rf_mcp" ctrlrange="-0.3 1.8" gainprm="16" biasprm="0 -16 -0.08" forcerange="-2.25 2.25"/>
     <general name="rf_rot" class="leap" joint="rf_rot" ctrlrange="-0.5 0.5"/>
     <general name="rf_pip" class="leap" joint="rf_pip" ctrlrange="-0.3 1.7"/>
-    <general name="rf_dip" class="leap" joint="rf_dip" ctrlrange="-0.3 1.6" gainprm="3" biasprm="0 -3 -0.06" forcerange="-0.5 0.5"/>
-    <general name="th_cmc" class="leap" joint="th_cmc" ctrlrange="-0.6 0.6" gainprm="10" biasprm="0 -10 -0.2" forcerange="-2 2"/>
+    <general name="rf_dip" class="leap" joint="rf_dip" ctrlrange="-0.3 1.6" gainprm="6" biasprm="0 -6 -0.024" forcerange="-0.75 0.75"/>
+    <general name="th_cmc" class="leap" joint="th_cmc" ctrlrange="-0.6 0.6" gainprm="20" biasprm="0 -20 -0.08" forcerange="-3 3"/>
     <general name="th_axl" class="leap" joint="th_axl" ctrlrange="-0.8 0.8"/>
-    <general name="th_mcp" class="leap" joint="th_mcp" ctrlrange="-0.3 1.8" gainprm="12" biasprm="0 -12 -0.3" forcerange="-2.5 2.5"/>
-    <general name="th_ipl" class="leap" joint="th_ipl" ctrlrange="-0.3 1.6" gainprm="6" biasprm="0 -6 -0.12" forcerange="-1 1"/>
+    <general name="th_mcp" class="leap" joint="th_mcp" ctrlrange="-0.3 1.8" gainprm="24" biasprm="0 -24 -0.12" forcerange="-3.75 3.75"/>
+    <general name="th_ipl" class="leap" joint="th_ipl" ctrlrange="-0.3 1.6" gainprm="12" biasprm="0 -12 -0.048" forcerange="-1.5 1.5"/>
   </actuator>
 </mujoco>
