@@ -20,6 +20,7 @@ the parent body's origin to this body's), so the model downstream is unchanged.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import mujoco
@@ -44,7 +45,7 @@ class Fingertip(NamedTuple):
     """Geoms whose far end is the fingertip point (empty for a site)."""
 
 
-def find(m: mujoco.MjModel, names: tuple[str, ...] | None = None) -> list[Fingertip]:
+def find(m: mujoco.MjModel, names: Sequence[str] | None = None) -> list[Fingertip]:
     """The fingertips of a compiled model (see the module docstring).
 
     Raises:
@@ -52,6 +53,8 @@ def find(m: mujoco.MjModel, names: tuple[str, ...] | None = None) -> list[Finger
         of site, body, geom; the message lists the candidates seen.
     """
     if names is not None:
+        if isinstance(names, str):
+            raise ValueError(f"fingertips must be a sequence of names, not the string {names!r}")
         return [_named(m, element) for element in names]
     sites = [s for s in range(m.nsite) if "tip" in _name(m, _SITE, s).lower()]
     if sites:

@@ -170,7 +170,7 @@ class Hand:
         if tendon:
             _couple_distal_joints(spec)
         mj_model = compile_spec(spec)
-        tips = _fingertips.find(mj_model, None if fingertips is None else tuple(fingertips))
+        tips = _fingertips.find(mj_model, fingertips)
         if any(tip.kind != "site" for tip in tips):
             names = _fingertips.add_sites(spec, mj_model, tips)
             mj_model = compile_spec(spec)
@@ -237,7 +237,7 @@ class Hand:
         for j in joints:
             _check_position_servo(m, joint_of_actuator[j], j)
 
-        tips = _fingertips.find(m, None if fingertips is None else tuple(fingertips))
+        tips = _fingertips.find(m, fingertips)
         not_sites = [tip.name for tip in tips if tip.kind != "site"]
         if not_sites:
             raise ValueError(

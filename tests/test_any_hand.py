@@ -125,6 +125,8 @@ def test_fingertips_by_name_site_body_or_geom():
     again = mjx_hand.Hand.load(mjx_hand.scene(ALLEGRO), fingertips=("ff_tip", "th_tip"))
     assert again.fingertip_names == ("ff_tip", "th_tip")
     assert again.num_fingertips == 2 and allegro.num_fingertips == 4
+    with pytest.raises(ValueError, match=r"a sequence of names, not the string 'ff_tip'"):
+        mjx_hand.Hand.load(ALLEGRO, fingertips="ff_tip")
     # Nested tip bodies: the deepest is the fingertip; a sphere centred on its
     # body's origin has its far end away from the parent (+z here).
     pad = '<body name="ff_tip_pad" pos="0 0 0.01"><geom type="sphere" size="0.005"/></body>'
