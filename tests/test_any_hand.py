@@ -166,6 +166,11 @@ def test_scene_places_the_palm_over_the_object(scenes):
         held.ctrl[hand.actuator_ids] = hand.qpos0[hand.qpos_ids]
         mujoco.mj_step(m, held, nstep=100)  # 0.2 s: the weld holds the hand up
         assert abs(held.xpos[palm][2] - d.xpos[palm][2]) < 1e-4
+        for _ in range(100):  # the mount rises 5 cm in 0.2 s; the palm follows it
+            held.mocap_pos[hand.palm_mocap_id, 2] += 0.0005
+            mujoco.mj_step(m, held)
+        mujoco.mj_step(m, held, nstep=100)
+        assert abs(held.xpos[palm][2] - d.xpos[palm][2] - 0.05) < 1e-3
         # At rest, only the object touches anything (the table).
         assert {(m.geom(c.geom1).name, m.geom(c.geom2).name) for c in d.contact[: d.ncon]} == {
             ("table", "object_geom")
