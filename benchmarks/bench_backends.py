@@ -17,7 +17,7 @@ included), with its costs compared.
 
 Prints a table and writes ``--out`` (JSON). Ratios are within this run.
 
-    python benchmarks/bench_backends.py [--batches 64,1024] [--mjx-max-batch 1024] [--out FILE]
+    python -m benchmarks.bench_backends [--batches 64,1024] [--mjx-max-batch 1024] [--out FILE]
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from mujoco import rollout as mj_rollout
 
 import lspb_jax
 import mjx_hand
+from benchmarks.timing import first_and_best
 from mjx_hand import control
 from mjx_hand.cpu_rollout import open_loop_inputs, threads
 from mjx_hand.objective import Objective
@@ -74,18 +75,6 @@ def raw_rollout(hand, objective, durations, accels, pool, repeats):
     return best
 
 
-def timed(fn, repeats):
-    start = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - start
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        best = min(best, time.perf_counter() - start)
-    return first, best
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--batches", default="64,1024")
@@ -116,14 +105,14 @@ def main(argv=None):
         for batch in [int(b) for b in args.batches.split(",")]:
             durations, accels = settings(task, batch)
             raw = raw_rollout(hand, base, durations, accels, pool, args.repeats)
-            cpu_first, cpu = timed(
+            cpu_first, cpu = first_and_best(
                 lambda d=durations, a=accels: on["mujoco"](d, a).cost.total, args.repeats
             )
             row = {"batch": batch, "raw_mujoco_s": raw, "mujoco_first_s": cpu_first, "mujoco_s": cpu,
                    "mujoco_over_raw_throughput": raw / cpu,
                    "raw_msteps_per_s": batch * steps / raw / 1e6}  # fmt: skip
             if batch <= args.mjx_max_batch:
-                first, best = timed(
+                first, best = first_and_best(
                     lambda d=durations, a=accels: on["mjx"](d, a).cost.total,
                     max(1, args.repeats - 1),
                 )

@@ -18,6 +18,7 @@ over 2 GiB (read + write), as before.
     python -m benchmarks.gpu_evaluate [--sizes 16384,65536] [--smoke]
 """
 
+# ruff: noqa: B023 (the timed closures run within their loop iteration)
 from __future__ import annotations
 
 import argparse
@@ -51,7 +52,9 @@ def main(argv=None):
     parser.add_argument("--sizes", default="16384,65536")
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=10)
-    parser.add_argument("--smoke", action="store_true", help="tiny sizes (runs on CPU too, interpreted)")
+    parser.add_argument(
+        "--smoke", action="store_true", help="tiny sizes (runs on CPU too, interpreted)"
+    )
     args = parser.parse_args(argv)
     copy_size = 2**29  # float32: 2 GiB
     variants = VARIANTS
@@ -69,8 +72,9 @@ def main(argv=None):
     x = jnp.ones((copy_size,), jnp.float32)
     copy = jax.jit(lambda x: x * 1.0001)
     copy_bw = 2 * x.nbytes / best_time(lambda: copy(x), args.repeats)
-    del x
-    print(f"# device copy x*1.0001 over {copy_size * 4 / 2**30:.3g} GiB: {copy_bw / 1e9:.0f} GB/s (read + write)")
+    print(
+        f"# device copy x*1.0001 over {copy_size * 4 / 2**30:.3g} GiB: {copy_bw / 1e9:.0f} GB/s (read + write)"
+    )
     print(
         "| B | path | compile [s] | run [ms] | G joint-samples/s | write GB/s | fraction of fill | "
         "speed-up over pure-JAX | max ulp vs pure-JAX (q, qd, qdd) | max abs diff |"
@@ -123,8 +127,13 @@ def main(argv=None):
             )
         public, lower_s, compile_s = compiled(lspb_jax.evaluate, planned, t)
         run_s = best_time(lambda: public(planned, t), args.repeats)
-        row("lspb_jax.evaluate (as dispatched)", lower_s + compile_s, run_s, *compare(public(planned, t)), reference_s=pure_s)
-        del planned, reference
+        row(
+            "lspb_jax.evaluate (as dispatched)",
+            lower_s + compile_s,
+            run_s,
+            *compare(public(planned, t)),
+            reference_s=pure_s,
+        )
 
 
 if __name__ == "__main__":

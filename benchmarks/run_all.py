@@ -45,6 +45,7 @@ SCRIPTS = {
     "bench_rollout": (["--batches", "64,256"], ["mujoco"]),
     "bench_gradient": (["--batch", "16", "--horizons", "200,1000"], ["mujoco"]),
     "bench_compile": ([], ["mujoco"]),
+    "bench_backends": (["--batches", "64,1024"], ["mujoco"]),
 }
 ROLLOUT = ["--steps", "200", "--paths", "ours,raw,cpu", "--cpu-max-batch", "16384"]
 # name -> (module, arguments, modules it needs): the --gpu parts, in order.
@@ -54,6 +55,11 @@ GPU_PARTS = {
     "rollout_16384": ("bench_rollout", ["--batches", "16384", *ROLLOUT], ["mujoco"]),
     "gradient_200": ("bench_gradient", ["--batch", "4096", "--horizons", "200"], ["mujoco"]),
     "gradient_1000": ("bench_gradient", ["--batch", "4096", "--horizons", "1000"], ["mujoco"]),
+    "backends": (
+        "bench_backends",
+        ["--batches", "256,1024,4096,16384", "--mjx-max-batch", "16384", "--repeats", "1"],
+        ["mujoco"],
+    ),
 }
 THROUGHPUT = ("bench_rollout", "gpu_evaluate")
 
@@ -143,7 +149,11 @@ def main(argv=None):
         command += arguments + extra.get(name, [])
         shown = " ".join(["python", *command[1:]])
         missing = [m for m in needs if importlib.util.find_spec(m) is None]
-        if module == "gpu_evaluate" and backend in ("cpu", "unknown") and not (args.only or args.smoke):
+        if (
+            module == "gpu_evaluate"
+            and backend in ("cpu", "unknown")
+            and not (args.only or args.smoke)
+        ):
             text = f"skipped: no accelerator (JAX backend {backend})"
         elif missing:
             text = f"skipped: {', '.join(missing)} not installed"
@@ -165,7 +175,11 @@ def main(argv=None):
                     tail = "\n".join(result.stderr.strip().splitlines()[-15:])
                     text += f"\n\nFAILED (exit {result.returncode}):\n```\n{tail}\n```"
             except subprocess.TimeoutExpired as error:
-                partial = error.stdout.decode() if isinstance(error.stdout, bytes) else (error.stdout or "")
+                partial = (
+                    error.stdout.decode()
+                    if isinstance(error.stdout, bytes)
+                    else (error.stdout or "")
+                )
                 text = clean(partial).strip() + f"\n\nTIMED OUT after {args.timeout:.0f} s"
             text += f"\n\n({time.perf_counter() - start:.0f} s wall)"
             print(f"[run_all] {name}: {time.perf_counter() - start:.0f} s", file=sys.stderr)

@@ -22,7 +22,6 @@ import lspb_jax
 from lspb_jax import evaluate_kernel
 from lspb_jax.evaluate import select_chain as pure_jax
 
-
 # Both sides are compiled at XLA's default optimization level (2), not the
 # suite's 0 (tests/conftest.py): unoptimized CPU code rounds q and qd
 # differently from one program to another (which multiply-adds become fused
@@ -70,7 +69,11 @@ EXAMPLES = settings(max_examples=4)  # each example compiles the kernel and the 
 
 
 @EXAMPLES
-@given(inputs=plan_inputs(max_points=5, max_joints=13), seed=st.integers(0, 2**16), shuffle=st.booleans())
+@given(
+    inputs=plan_inputs(max_points=5, max_joints=13),
+    seed=st.integers(0, 2**16),
+    shuffle=st.booleans(),
+)
 def test_float32_within_one_ulp(inputs, seed, shuffle):
     plan = as_plan(inputs, np.float32)
     check(plan, grid(plan, np.random.default_rng(seed), shuffle=shuffle), maxulp=1)
@@ -93,9 +96,7 @@ def test_known_answer_single_segment(x64):
     Blend time tb = td/2 - sqrt(a^2 td^2 - 4 a dq) / (2 a) = 1 - sqrt(16 - 8) / 4 = 1 - 1/sqrt(2);
     in the first blend q = a t^2 / 2; at the midpoint q = 0.5 with peak velocity a tb.
     """
-    plan = lspb_jax.plan(
-        np.array([[0.0], [1.0]]), np.array([2.0]), np.array([[2.0], [2.0]])
-    )
+    plan = lspb_jax.plan(np.array([[0.0], [1.0]]), np.array([2.0]), np.array([[2.0], [2.0]]))
     tb = 1.0 - 1.0 / np.sqrt(2.0)
     t = jnp.asarray([-1.0, 0.0, tb / 2, 1.0, 2.0, 3.0])
     q, qd, qdd = (np.asarray(x)[:, 0] for x in kernel(plan, t, block_samples=4))
