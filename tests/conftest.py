@@ -117,7 +117,11 @@ settings.register_profile(
         HealthCheck.function_scoped_fixture,  # the x64 fixture holds for all examples
     ],
 )
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+# CI: the same examples per test, with plan shapes from a fixed set (tests/strategies.py).
+settings.register_profile("ci", parent=settings.get_profile("default"))
+settings.load_profile(
+    os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "default")
+)
 
 
 @contextlib.contextmanager
