@@ -501,3 +501,31 @@ def test_rollout_matches_cpu_mujoco_through_contact(scenes, rolled, name):
             np.testing.assert_allclose(
                 getattr(out, field)[b], cpu, atol=AGREEMENT, err_msg=f"{name} {field} {b}"
             )
+
+
+@pytest.mark.parametrize("name", ["allegro", "leap"])
+def test_cpu_backend_on_any_hand(scenes, tasks, rolled, name):
+    """The C MuJoCo backend on both test hands: the rollout against MJX's (every recorded
+    field the cost reads), and the objective's forward call against its MJX one."""
+    hand = scenes[name]
+    plans, horizon, out = rolled(name)
+    cpu = mjx_hand.cpu_rollout(hand, plans, ctrl_dt=CTRL_DT, horizon=horizon, stride=STRIDE)
+    assert not np.any(cpu.diverged)
+    for field in ("q", "fingertips", "object_pos", "palm_pos"):
+        np.testing.assert_allclose(
+            getattr(cpu, field), getattr(out, field), atol=AGREEMENT, err_msg=f"{name} {field}"
+        )
+    np.testing.assert_allclose(cpu.contact_force, out.contact_force, atol=0.5)  # [N]
+    task = tasks(name)
+    targets = np.broadcast_to(task.targets, (2, *task.targets.shape)).astype(np.float32)
+    cpu32 = cpu._replace(**{f: np.asarray(getattr(cpu, f), np.float32) for f in cpu._fields[:-1]})
+    np.testing.assert_allclose(
+        mjx_hand.grasp_cost(plans, cpu32, targets).total,
+        mjx_hand.grasp_cost(plans, out, targets).total,
+        rtol=1e-2,
+    )
+    # The objective's forward call on this backend: planned, rolled out and scored.
+    objective = mjx_hand.Objective.create(hand, task, backend="mujoco")
+    evaluation = objective(np.asarray(plans.durations), np.stack([task.accels, task.accels]))
+    assert np.all(np.asarray(evaluation.feasible)) and not np.any(evaluation.diverged)
+    assert np.all(np.isfinite(evaluation.cost.total))

@@ -119,7 +119,8 @@ def test_canary_plain_mjx_is_not_reverse_differentiable(box):
         jax.numpy_rank_promotion("allow"),
         pytest.raises(ValueError, match="Reverse-mode differentiation"),
     ):
-        jax.grad(lambda c: jnp.sum(mjx.step(model, data.replace(ctrl=c)).qpos))(
+        # Under jit: the error comes while tracing the reverse pass (nothing runs eagerly).
+        jax.jit(jax.grad(lambda c: jnp.sum(mjx.step(model, data.replace(ctrl=c)).qpos)))(
             jnp.array([0.3, 0.2])
         )
 
@@ -139,12 +140,12 @@ def test_gradient_matches_finite_differences_and_forward_is_unchanged():
                 d, _ = jax.lax.scan(body, start, None, length=8)
                 return jnp.sum(d.qpos)
 
-            return jax.jit(f)
+            return f
 
         ctrl = jnp.array([0.3, 0.2])
-        plain, fixed = loss(mjx.step), loss(differentiable.step)
-        assert float(plain(ctrl)) == float(fixed(ctrl))  # bitwise: the solver converges within 4
-        grad = jax.grad(fixed)(ctrl)
+        plain = jax.jit(loss(mjx.step))
+        value, grad = jax.jit(jax.value_and_grad(loss(differentiable.step)))(ctrl)
+        assert float(plain(ctrl)) == float(value)  # bitwise: the solver converges within 4
         h = 1e-6
         fd = np.array(
             [(plain(ctrl.at[i].add(h)) - plain(ctrl.at[i].add(-h))) / (2 * h) for i in range(2)]
