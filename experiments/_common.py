@@ -70,7 +70,11 @@ def parser(doc: str, experiment: str) -> argparse.ArgumentParser:
 def start(args) -> str:
     """Set up JAX and warnings, and create the results folder (refusing an existing one)."""
     warnings.simplefilter("ignore")
+    # mjx_hand first: its CPU XLA setting (mjx_hand/_xla.py) holds only if set before JAX
+    # starts a backend, which environment() below does; without it MJX can deadlock.
     import jax
+
+    import mjx_hand  # noqa: F401
 
     if args.jax_cache:
         jax.config.update("jax_compilation_cache_dir", args.jax_cache)

@@ -1,201 +1,355 @@
-"""Gradient tuning vs a grid sweep vs random search vs the cross-entropy method, at equal budgets.
+"""Gradient tuning against grid, random search and CEM on a pick-and-lift task where timing matters.
 
-Each method gets ``--budget`` rollouts of the default grasp:
+The task (:func:`mjx_hand.pick_task`): reach, close and lift in one plan (the
+lift is the plan's last segment), every setting rolled out on ``--objects``
+randomized objects (radius +-20%, mass x0.5-2, friction 0.4-1.0, placement
++-1 cm) and scored by the smooth cost (``smooth=True``, the ``reach`` term).
+Every method searches the same box (:class:`mjx_hand.search.Space`), in two
+regimes:
 
-- grid: a k x k grid (k = floor(sqrt(budget))) over the two blend-acceleration
-  factors of sweep_accelerations.py, in [1, 4];
-- random: ``budget`` uniform (log-space) points over the same two factors;
-- CEM: a Gaussian over the two log-factors, ``--population`` samples per
-  generation, refitted to the best quarter;
-- gradient: :func:`mjx_hand.tune` on every blend acceleration and duration
-  (per via point and joint), batch 1 from factors (2, 2), ``budget`` steps
-  (each step one rollout with its backward pass).
+- ``2d``: one time scale for all segments and one factor for all blends (grid,
+  random, CEM, gradient);
+- ``full``: every duration and every blend acceleration (random, CEM, gradient).
 
-Reported: best cost so far against rollouts and against wall-clock (compile
-excluded: each program is compiled before its clock starts), how many
-rollouts gradient tuning needed to reach the grid's best cost, and how often
-a gradient step lowered the cost.
+Budget: forward-rollout equivalents (FRE). A forward evaluation of one
+setting is ``objects`` rollouts; a gradient step of one start costs
+``ratio * objects``, ``ratio`` the measured time of ``value_and_grad`` over a
+forward pass on MJX at the same batch, in this run (or ``--ratio``). Compile
+time is reported apart. ``--seeds`` seeds per method; the median and a 95%
+bootstrap interval of best-so-far against FRE and seconds; regret against the
+best known cost (a Sobol sweep plus a long CEM run, or the lowest any method
+found if lower); FRE to come within 1% of
+it. Then the success rate on ``--held-out`` objects never used in tuning, for
+the task's default timing, the 2-D grid's best and the tuned timing.
 
 Output in results/compare_methods/<timestamp>/: config.json, env.json,
-metrics.json, curves.npz, cost_vs_rollouts.png.
+metrics.json, curves.npz, best_so_far.png.
 
-    python experiments/compare_methods.py --quick      # budget 16
-    python experiments/compare_methods.py --budget 4096 --population 256   # GPU
+    python experiments/compare_methods.py --quick
+    python experiments/compare_methods.py --seeds 10 --budget 512 --objects 16 --held-out 200  # GPU
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 
 import _common
 import numpy as np
 
+METHODS = {"2d": ("grid", "random", "cem", "gradient"), "full": ("random", "cem", "gradient")}
+WEIGHTS = {"reach": 1e4}
+"""The cost's weights over the defaults: the reach term on (the rest as DEFAULT_WEIGHTS)."""
+
 
 def main(argv=None):
     p = _common.parser(__doc__, "compare_methods")
-    p.add_argument(
-        "--budget", type=int, default=None, help="rollouts per method (default 256; quick 16)"
-    )
-    p.add_argument("--population", type=int, default=None, help="CEM samples per generation")
-    p.add_argument(
-        "--gradient-budget", type=int, default=None,
-        help="rollouts for gradient tuning, if fewer than --budget (it stops there)",
-    )  # fmt: skip
-    p.add_argument("--learning-rate", type=float, default=0.05)
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--budget", type=int, default=None,
+                   help="setting evaluations per seed and method (FRE / objects; default 48, GPU 512)")  # fmt: skip
+    p.add_argument("--objects", type=int, default=None, help="training objects (default 4; 16)")
+    p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 16; 200)")
+    p.add_argument("--regimes", default="2d,full")
+    p.add_argument("--methods", default="grid,random,cem,gradient")
+    p.add_argument("--population", type=int, default=8, help="CEM samples per generation")
+    p.add_argument("--starts", type=int, default=1, help="gradient starts per seed")
+    p.add_argument("--learning-rate", type=float, default=0.3)
+    p.add_argument("--ratio", type=float, default=None,
+                   help="FRE of one gradient step per start and object (default: measured here)")  # fmt: skip
+    p.add_argument("--reference", type=int, default=None,
+                   help="settings for the best known cost: Sobol and CEM (default 128; 2048)")  # fmt: skip
+    p.add_argument("--directions", type=int, default=2,
+                   help="random directions of the gradient-vs-central-difference probe (0: off)")  # fmt: skip
     args = p.parse_args(argv)
     folder = _common.start(args)
     clock = _common.Clock()
     metrics = run(args, folder)
-    print(f"wall time {clock():.1f} s; results in {folder}")
+    metrics["wall_seconds"] = clock()
+    _common.write_json(os.path.join(folder, "metrics.json"), metrics)
+    print(f"wall time {metrics['wall_seconds']:.1f} s; results in {folder}")
     return metrics
 
 
 def run(args, folder):
     import jax
+    import jax.numpy as jnp
 
-    from mjx_hand.sweep import sample_unit, settings
-    from mjx_hand.tune import tune
+    import mjx_hand
+    from mjx_hand import search
 
-    hand, task, objective = _common.setup(args)
-    forward = dataclasses.replace(objective, differentiable=False)
-    budget = args.budget or (16 if args.quick else 256)
-    population = args.population or max(4, min(64, budget // 4))
-    axes = _common.acceleration_axes(task, 1.0, 4.0)
-    curves = {}
-
-    def evaluate(unit):
-        _, durations, accels = settings(axes, task.durations, task.accels, unit)
-        out = forward(durations, accels)
-        return np.asarray(out.cost.total)
-
-    def timed_batches(units):
-        """Evaluate batches of unit points: costs, and the wall time after each batch."""
-        evaluate(units[0])  # compile (each batch size once)
-        costs, times, elapsed = [], [], 0.0
-        for unit in units:
-            start = time.perf_counter()
-            costs.append(evaluate(unit))
-            elapsed += time.perf_counter() - start
-            times += [elapsed] * len(unit)
-        return np.concatenate(costs), np.asarray(times)
-
-    side = int(np.floor(np.sqrt(budget)))
-    grid = sample_unit("grid", side**2, 2)
-    chunk = min(len(grid), population)
-    cost, times = timed_batches(np.array_split(grid, -(-len(grid) // chunk)))
-    curves["grid"] = (cost, times)
-    report("grid", curves)
-    rng = np.random.default_rng(args.seed)
-    cost, times = timed_batches(np.array_split(rng.uniform(size=(budget, 2)), -(-budget // chunk)))
-    curves["random"] = (cost, times)
-    report("random", curves)
-    curves["cem"] = cem(evaluate, budget, population, args.seed)
-    report("cem", curves)
-
-    start_unit = np.full((1, 2), 0.5)  # factors (2, 2): the middle of the log range
-    _, durations, accels = settings(axes, task.durations, task.accels, start_unit)
-    tune(objective, durations, accels, steps=1, progress=False)  # compile
-    stamps = []
-    begin = time.perf_counter()
-    result = tune(
-        objective, durations, accels, steps=min(budget, args.gradient_budget or budget),
-        learning_rate=args.learning_rate,
-        seed=args.seed, progress=False,
-        callback=lambda k, row: stamps.append(time.perf_counter() - begin),
+    quick = args.quick
+    budget = args.budget or (48 if quick else 512)
+    count = args.objects or (4 if quick else 16)
+    held_count = args.held_out or (16 if quick else 200)
+    reference_budget = args.reference or (128 if quick else 2048)
+    regimes = [r.strip() for r in args.regimes.split(",") if r.strip()]
+    chosen = {m.strip() for m in args.methods.split(",")}
+    hand = mjx_hand.Hand.load(args.model)
+    task = mjx_hand.pick_task(
+        hand, **({} if not args.lift_height else {"lift_height": args.lift_height})
+    )
+    objects = mjx_hand.sample_objects(count, seed=args.seed)
+    held_out = mjx_hand.held_out_objects(held_count, seed=args.seed)
+    objective = mjx_hand.Objective.create(
+        hand, task, planned_lift=True, objects=objects, smooth=True, weights=WEIGHTS,
+        backend=args.backend, max_duration=1.5 * float(np.sum(task.durations)),
+        **({} if args.hold is None else {"hold": args.hold}),
     )  # fmt: skip
-    curves["gradient"] = (result.history["total"][:, 0], np.asarray(stamps))
-    report("gradient", curves)
+    print(f"task: pick and lift, {objective.num_steps} physics steps per rollout, {count} objects")
+    metrics = {
+        "budget_settings_per_seed": budget, "objects": count, "held_out": held_count,
+        "seeds": args.seeds, "weights": objective.weights, "regimes": {},
+        "device": str(jax.devices()[0].device_kind),
+    }  # fmt: skip
+    arrays = {}
+    S = args.seeds * args.starts
 
-    grid_best = float(np.min(curves["grid"][0]))
-    metrics = {"budget": budget, "population": population, "grid_side": side}
-    for name, (cost, times) in curves.items():
-        best = np.minimum.accumulate(cost)
-        reached = np.flatnonzero(best <= grid_best)
-        metrics[name] = {
-            "rollouts": len(cost),
-            "best": float(best[-1]),
-            "seconds_excluding_compile": float(times[-1]),
-            "rollouts_to_reach_grid_best": int(reached[0]) + 1 if len(reached) else None,
-        }
-    lowered = np.diff(curves["gradient"][0]) < 0
-    metrics["gradient"]["fraction_of_steps_that_lowered_the_cost"] = float(lowered.mean())
-    metrics["gradient"]["all_iterates_feasible"] = bool(np.all(result.history["feasible"]))
-    needed = metrics["gradient"]["rollouts_to_reach_grid_best"]
-    metrics["gradient_rollouts_to_reach_grid_best_over_grid_rollouts"] = (
-        None if needed is None else needed / len(curves["grid"][0])
+    def forward(u):
+        """(N, D) unit coordinates -> (N,) totals, on the forward backend (batches padded to
+        a power of two, so the plan and score programs compile for few shapes)."""
+        u = np.asarray(u)
+        size = max(8, 1 << int(np.ceil(np.log2(max(len(u), 1)))))
+        padded = np.concatenate([u, np.repeat(u[:1], size - len(u), 0)])
+        durations, accels = decode_jit(space, padded)
+        return np.asarray(objective(durations, accels).cost.total, float)[: len(u)]
+
+    decoded = {}
+
+    def decode_jit(space, u):
+        if space.kind not in decoded:
+            decoded[space.kind] = jax.jit(space.decode)
+        return jax.device_get(decoded[space.kind](jnp.asarray(u, jnp.float32)))
+
+    for regime in regimes:
+        space = search.Space(task.points, task.durations, regime)
+        space.check()
+        print(f"\n## regime {regime}: {space.dims} dimensions", flush=True)
+        out = {"dims": space.dims}
+        reference = best_known(forward, space, reference_budget, args)
+        out["best_known"] = reference
+        results, walls = {}, {}
+        for method in METHODS[regime]:
+            if method not in chosen:
+                continue
+            begin = time.perf_counter()
+            if method == "grid":
+                result = search.grid(forward, space, budget)
+            elif method == "random":
+                result = search.random_search(
+                    forward, space, args.seeds, budget, batch=8, seed=args.seed
+                )
+            elif method == "cem":
+                result = search.cross_entropy(
+                    forward, space, args.seeds, budget, population=args.population, seed=args.seed
+                )
+            else:
+                result, ratio = gradient(args, objective, space, S, budget, args.ratio, forward)
+                out["gradient_step_fre_ratio"] = ratio
+            results[method], walls[method] = result, time.perf_counter() - begin
+            print(
+                f"# {method}: best {np.median(result.best[:, -1]):.5g} (median over seeds)",
+                flush=True,
+            )
+        # Best known: the reference runs, or anything a method found below them.
+        best = min([reference["best"]] + [float(np.min(r.best)) for r in results.values()])
+        out["best_known_all"] = best
+        print("| method | FRE | best (median [95% CI]) | regret | FRE to 1% (reached) | seconds |")
+        print("|---|---|---|---|---|---|")
+        for method, result in results.items():
+            out[method] = summarize(result, best, count)
+            out[method]["wall_seconds_with_compile"] = walls[method]
+            print(line(method, out[method]), flush=True)
+            arrays[f"{regime}_{method}_best"] = result.best
+            arrays[f"{regime}_{method}_seconds"] = result.seconds
+        if "gradient" in out and "cem" in out:
+            g, c = out["gradient"]["fre_to_1pct"], out["cem"]["fre_to_1pct"]
+            out["gradient_fre_over_cem_fre_to_1pct"] = (
+                None if g["median"] is None or c["median"] is None else g["median"] / c["median"]
+            )
+        metrics["regimes"][regime] = out
+        _common.write_json(os.path.join(folder, "metrics.json"), metrics)
+        plot(folder, regime, results, best, count)
+    metrics["held_out_success"] = held_out_table(
+        objective.with_objects(held_out), task, metrics["regimes"], decode_jit
     )
-    metrics["device"] = str(jax.devices()[0].device_kind)
-    _common.write_json(os.path.join(folder, "metrics.json"), metrics)
-    _common.save_arrays(
-        os.path.join(folder, "curves.npz"),
-        **{f"{k}_cost": v[0] for k, v in curves.items()},
-        **{f"{k}_seconds": v[1] for k, v in curves.items()},
-    )
-    plot(folder, curves, grid_best)
-    print(
-        "| method | rollouts | best cost | seconds (no compile) | rollouts to reach the grid's best |"
-    )
-    print("|---|---|---|---|---|")
-    for name in curves:
-        m = metrics[name]
-        print(
-            f"| {name} | {m['rollouts']} | {m['best']:.4g} | {m['seconds_excluding_compile']:.2f} "
-            f"| {m['rollouts_to_reach_grid_best']} |"
-        )
-    print(
-        f"gradient steps that lowered the cost: "
-        f"{metrics['gradient']['fraction_of_steps_that_lowered_the_cost']:.0%}"
-    )
+    _common.save_arrays(os.path.join(folder, "curves.npz"), **arrays)
     return metrics
 
 
-def report(name, curves):
-    cost, times = curves[name]
-    print(f"# {name}: {len(cost)} rollouts, best {np.min(cost):.5g}, {times[-1]:.2f} s", flush=True)
+def best_known(forward, space, settings, args) -> dict:
+    """The best cost found by a Sobol sweep of ``settings`` points and a CEM run as long."""
+    from scipy.stats import qmc
+
+    from mjx_hand import search
+
+    begin = time.perf_counter()
+    u = qmc.Sobol(space.dims, scramble=True, seed=args.seed + 101).random(settings)
+    values = np.concatenate([forward(chunk) for chunk in np.array_split(u, max(1, settings // 32))])
+    cem = search.cross_entropy(
+        forward, space, 1, settings, population=max(8, settings // 16), seed=args.seed + 202,
+        start=u[int(np.nanargmin(values))],
+    )  # fmt: skip
+    sobol_best = float(np.nanmin(values))
+    best = min(sobol_best, float(cem.best[0, -1]))
+    print(f"best known: {best:.5g} (Sobol {sobol_best:.5g}, CEM {cem.best[0, -1]:.5g}; "
+          f"{time.perf_counter() - begin:.0f} s)", flush=True)  # fmt: skip
+    return {"best": best, "sobol": sobol_best, "cem": float(cem.best[0, -1]), "settings": 2 * settings,
+            "best_u": (cem.best_u[0] if cem.best[0, -1] <= sobol_best else u[int(np.nanargmin(values))]).tolist()}  # fmt: skip
 
 
-def cem(evaluate, budget, population, seed, elite_fraction=0.25):
-    """The cross-entropy method in the unit square: costs and times of every sample."""
-    rng = np.random.default_rng(seed + 1)
-    mean, std = np.full(2, 0.5), np.full(2, 0.3)
-    evaluate(np.full((population, 2), 0.5))  # compile
-    costs, times, elapsed = [], [], 0.0
-    while sum(len(c) for c in costs) < budget:
-        count = min(population, budget - sum(len(c) for c in costs))
-        unit = np.clip(rng.normal(mean, std, (population, 2)), 0.0, 1.0)
-        start = time.perf_counter()
-        cost = evaluate(unit)[:count]
-        elapsed += time.perf_counter() - start
-        costs.append(cost)
-        times += [elapsed] * count
-        elite = unit[:count][np.argsort(cost)[: max(2, int(elite_fraction * count))]]
-        mean, std = elite.mean(axis=0), elite.std(axis=0) + 0.02
-    return np.concatenate(costs), np.asarray(times)
+def gradient(args, objective, space, S, budget, ratio, forward):
+    """Batched multi-start Adam from the start (plus noise per seed), within the budget."""
+    from mjx_hand import search
+
+    rng = np.random.default_rng([args.seed, 17])
+    start = search._logit(space.encode_start())
+    z = start + 0.5 * rng.standard_normal((S, space.dims))
+    z[0] = start  # the first seed starts at the start itself
+    starts = search._sigmoid(z)
+
+    import jax.numpy as jnp
+
+    def loss(durations, accels):
+        points = jnp.broadcast_to(jnp.asarray(objective.points), accels.shape)
+        return objective.evaluate(durations, accels, points).cost.total
+
+    forward_seconds = None
+    if ratio is None:
+        forward_seconds = forward_time(objective, space, starts)
+        steps = budget  # an upper bound: the run stops when the measured cost reaches the budget
+    else:
+        steps = max(1, int(budget // (ratio * args.starts)))
+    result = search.gradient_descent(
+        loss, space, starts, steps, learning_rate=args.learning_rate, rollouts_per_step=ratio,
+        directions=args.directions, forward=forward if args.directions else None,
+        forward_seconds=forward_seconds, budget=budget / args.starts,
+    )  # fmt: skip
+    ratio = result.rollouts_per_evaluation
+    print(f"gradient: {result.best.shape[1]} steps of {S} starts; a step costs {ratio:.2f} forward "
+          f"evaluations per start (compile {result.extra['compile_seconds']:.0f} s)", flush=True)  # fmt: skip
+    # Per seed: the best over its starts at each step.
+    best = result.best.reshape(args.seeds, args.starts, -1).min(1)
+    return result._replace(best=best, best_u=result.best_u[:: args.starts]), ratio
 
 
-def plot(folder, curves, grid_best):
+_FORWARD = {}
+
+
+def forward_time(objective, space, starts) -> float:
+    """Seconds of one forward pass of the objective on MJX at the gradient's batch (warm)."""
+    import jax
+    import jax.numpy as jnp
+
+    mjx = objective.with_backend("mjx")
+    durations, accels = space.decode(jnp.asarray(starts, jnp.float32))
+    points = jnp.broadcast_to(jnp.asarray(objective.points), accels.shape)
+    key = (durations.shape, accels.shape)
+    if key not in _FORWARD:  # one compile for both regimes (same shapes)
+        begin = time.perf_counter()
+        program = jax.jit(lambda d, a: mjx.evaluate(d, a, points).cost.total)
+        _FORWARD[key] = program.lower(durations, accels).compile()
+        print(f"forward MJX program compiled in {time.perf_counter() - begin:.0f} s", flush=True)
+    fn = _FORWARD[key]
+    jax.block_until_ready(fn(durations, accels))
+    begin = time.perf_counter()
+    jax.block_until_ready(fn(durations, accels))
+    seconds = time.perf_counter() - begin
+    print(f"forward on MJX, batch {len(starts)} x {objective.num_variants} objects: {seconds:.2f} s",
+          flush=True)  # fmt: skip
+    return seconds
+
+
+def summarize(result, best: float, objects: int) -> dict:
+    """Best-so-far and regret at the end, FRE to within 1% of the best known, with intervals."""
+    from mjx_hand.search import bootstrap_median
+
+    fre = (np.arange(result.best.shape[1]) + 1) * result.rollouts_per_evaluation * objects
+    final = result.best[:, -1]
+    median, low, high = bootstrap_median(final)
+    regret = (final - best) / abs(best)
+    r_median, r_low, r_high = bootstrap_median(regret)
+    within = result.best <= best + 0.01 * abs(best)
+    first = np.where(within.any(1), fre[np.argmax(within, axis=1)], np.inf)
+    reached = np.isfinite(first)
+    fre_median = float(np.median(first)) if reached.mean() > 0.5 else None
+    return {
+        "fre": float(fre[-1]),
+        "evaluations": int(result.best.shape[1]),
+        "seconds_no_compile": float(result.seconds[-1]),
+        "best": {"median": float(median), "ci95": [float(low), float(high)]},
+        "regret": {"median": float(r_median), "ci95": [float(r_low), float(r_high)]},
+        "fre_to_1pct": {
+            "median": fre_median,
+            "reached_fraction": float(reached.mean()),
+            "per_seed": [None if not np.isfinite(x) else float(x) for x in first],
+        },  # fmt: skip
+        "best_u_of_best_seed": np.asarray(result.best_u[int(np.argmin(final))]).tolist(),
+        "extra": {k: np.asarray(v).tolist() for k, v in (result.extra or {}).items()},
+    }
+
+
+def line(method, m) -> str:
+    b, r, f = m["best"], m["regret"], m["fre_to_1pct"]
+    return (
+        f"| {method} | {m['fre']:.0f} | {b['median']:.4g} [{b['ci95'][0]:.4g}, {b['ci95'][1]:.4g}] "
+        f"| {100 * r['median']:.1f}% [{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}] "
+        f"| {f['median'] if f['median'] is not None else '-'} ({f['reached_fraction']:.0%}) "
+        f"| {m['seconds_no_compile']:.1f} |"
+    )
+
+
+def held_out_table(held, task, regimes, decode_jit) -> dict:
+    """Success rate and cost on the held-out objects: default, grid best, tuned timings."""
+    from mjx_hand import search
+
+    candidates = {"default": (task.durations[None], task.accels[None])}
+    for regime, out in regimes.items():
+        space = search.Space(task.points, task.durations, regime)
+        for method in ("grid", "gradient", "cem"):
+            if method in out:
+                # The best seed's setting (the seed whose run ended lowest).
+                best_u = np.asarray(out[method].get("best_u_of_best_seed") or [])
+                if best_u.size:
+                    candidates[f"{regime}_{method}"] = decode_jit(space, best_u[None])
+    table = {}
+    for name, (durations, accels) in candidates.items():
+        evaluation = held(np.asarray(durations), np.asarray(accels))
+        table[name] = {
+            "success": float(evaluation.success[0]),
+            "cost": float(evaluation.cost.total[0]),
+            "duration": float(np.sum(durations)),
+        }
+        print(f"held-out ({held.num_variants} objects) {name}: success {table[name]['success']:.0%}, "
+              f"cost {table[name]['cost']:.4g}", flush=True)  # fmt: skip
+    return table
+
+
+def plot(folder, regime, results, best, objects):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from mjx_hand.search import bootstrap_median
+
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
-    for name, (cost, times) in curves.items():
-        best = np.minimum.accumulate(cost)
-        axes[0].plot(np.arange(1, len(best) + 1), best, label=name)
-        axes[1].plot(times, best, label=name)
+    for name, result in results.items():
+        fre = (np.arange(result.best.shape[1]) + 1) * result.rollouts_per_evaluation * objects
+        regret = np.maximum((result.best - best) / abs(best), 1e-5)
+        median, low, high = bootstrap_median(regret, resamples=500)
+        for ax, x in ((axes[0], fre), (axes[1], result.seconds)):
+            ax.plot(x, median, label=name)
+            ax.fill_between(x, low, high, alpha=0.2)
     for ax in axes:
-        ax.axhline(grid_best, color="0.5", ls=":", lw=1)
+        ax.axhline(0.01, color="0.5", ls=":", lw=1)
         ax.set_yscale("log")
-    axes[0].set_xscale("log")
-    axes[0].set_xlabel("rollouts")
-    axes[1].set_xlabel("wall-clock [s] (compile excluded)")
-    axes[0].set_ylabel("best cost so far")
+    axes[0].set_xlabel("forward-rollout equivalents")
+    axes[1].set_xlabel("seconds (compile excluded)")
+    axes[0].set_ylabel("regret of best so far (median, 95% CI)")
+    axes[0].set_title(f"regime {regime}")
     axes[0].legend()
     fig.tight_layout()
-    fig.savefig(os.path.join(folder, "cost_vs_rollouts.png"), dpi=110)
+    fig.savefig(os.path.join(folder, f"best_so_far_{regime}.png"), dpi=110)
     plt.close(fig)
 
 

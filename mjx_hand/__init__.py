@@ -19,10 +19,11 @@ from mjx_hand.cpu_rollout import cpu_rollout
 from mjx_hand.ik import IKResult, fingertip_positions, solve_ik
 from mjx_hand.model import DEFAULT_MODEL, Hand
 from mjx_hand.objective import Evaluation, Objective
+from mjx_hand.objects import Objects, held_out_objects, nominal_objects, sample_objects
 from mjx_hand.rollout import Rollout, rollout
 from mjx_hand.scene import scene
 from mjx_hand.sweep import Axis, SweepResult, sweep
-from mjx_hand.task import Task, default_task
+from mjx_hand.task import Task, default_task, pick_task
 from mjx_hand.tune import TuneResult, tune
 
 __all__ = [
@@ -36,6 +37,7 @@ __all__ = [
     "Hand",
     "IKResult",
     "Objective",
+    "Objects",
     "Rollout",
     "SweepResult",
     "Task",
@@ -46,7 +48,11 @@ __all__ = [
     "default_task",
     "fingertip_positions",
     "grasp_cost",
+    "held_out_objects",
+    "nominal_objects",
+    "pick_task",
     "rollout",
+    "sample_objects",
     "scene",
     "solve_ik",
     "sweep",

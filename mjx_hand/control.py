@@ -36,6 +36,8 @@ class Config(NamedTuple):
     remat: bool
     max_speed: float
     differentiable: bool
+    planned_lift: bool = False
+    """The plan's last coordinate is the palm's rise [m] (the lift is part of the plan)."""
 
     @property
     def num_frames(self) -> int:
@@ -76,6 +78,7 @@ def make_config(
     remat: bool | None,
     differentiable: bool,
     max_speed: float,
+    planned_lift: bool = False,
 ) -> Config:
     """The schedule of a rollout (see :func:`mjx_hand.rollout` for the arguments).
 
@@ -83,8 +86,14 @@ def make_config(
     (then ``horizon``, and ``lift_start`` when lifting, must be given).
     """
     substeps = substeps_for(hand, ctrl_dt)
-    if lift_height and hand.palm_mocap_id is None:
-        raise ValueError("lift_height needs a hand whose palm is a mocap body")
+    if (lift_height or planned_lift) and hand.palm_mocap_id is None:
+        raise ValueError(
+            f"{'planned_lift' if planned_lift else 'lift_height'} needs a hand whose palm is a mocap body"
+        )
+    if planned_lift and lift_height:
+        raise ValueError(
+            f"planned_lift plans the palm's rise; lift_height = {lift_height} must be 0 with it"
+        )
     if plan_end is None and (horizon is None or (lift_height and lift_start is None)):
         raise ValueError(
             "rollout inside jit/grad needs a static horizon (and lift_start when lifting): "
@@ -107,6 +116,7 @@ def make_config(
         remat=bool(differentiable if remat is None else remat),
         max_speed=float(max_speed),
         differentiable=bool(differentiable),
+        planned_lift=bool(planned_lift),
     )
 
 
@@ -121,6 +131,22 @@ def position_gains(hand: Hand) -> tuple[np.ndarray, np.ndarray]:
             f"actuators of joints {bad} are not position actuators (biasprm[1] = -kp < 0 expected)"
         )
     return np.asarray(kp), np.asarray(kv)
+
+
+def planned_joints(hand: Hand, planned_lift: bool) -> int:
+    """Coordinates a plan for ``hand`` has: its actuated joints, plus the palm's rise if planned."""
+    return hand.num_joints + int(bool(planned_lift))
+
+
+def check_plan(hand: Hand, num_joints: int, planned_lift: bool) -> None:
+    """A ValueError unless a plan of ``num_joints`` coordinates fits the hand."""
+    expected = planned_joints(hand, planned_lift)
+    if num_joints != expected:
+        lift = " plus the palm's rise (planned_lift)" if planned_lift else ""
+        raise ValueError(
+            f"the plan drives {num_joints} joints but the hand has {hand.num_joints} actuated "
+            f"joints ({', '.join(hand.joint_names)}){lift}: expected {expected}"
+        )
 
 
 def actuator_target(q_ref, qd_ref, gains, velocity_feedforward: bool):

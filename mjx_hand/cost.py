@@ -19,9 +19,24 @@ Terms, each a non-negative scalar per batch element (``...``):
 - ``tracking``: mean squared tracking error [rad^2] over the rollout.
 - ``effort``: mean sum of squared actuator forces over the rollout.
 - ``duration``: the plan's total duration [s].
+- ``reach``: mean over fingertips of the squared gap [m^2] from the
+  fingertip to the object's surface at arrival: the analytic signed distance
+  ``d`` (sphere, box or cylinder, in the object's frame), smoothed as
+  ``reach_scale * softplus(d / reach_scale)``. Unlike ``contact`` it has a
+  gradient before anything touches. Needs ``object_shape`` and ``object_size``
+  (0 without them; its default weight is 0).
+
+"Arrival" is ``arrival_time`` (default: the end of the plan). By default the
+arrival frame is the recorded frame nearest it, the approach is the frames up
+to it, and ``hold`` has a dead zone. With ``smooth=True`` every one of these
+has a gradient wherever the optimizer stands: arrival values are a Gaussian
+average over frames (width ``window``, default one frame interval) around
+``arrival_time``, the approach a logistic window ending there, and ``hold``
+the squared drift without a dead zone.
 
 ``total = sum(weights[name] * term)``. A diverged element costs
-``diverged_penalty`` with zero gradient.
+``diverged_penalty`` with zero gradient. ``Cost.drift`` is the unsmoothed
+drift [m] between arrival and the end, to report success beside the cost.
 """
 
 from __future__ import annotations
@@ -35,7 +50,7 @@ from jax.typing import ArrayLike
 import lspb_jax
 from mjx_hand.rollout import Rollout
 
-TERMS = ("arrival", "disturbance", "contact", "hold", "tracking", "effort", "duration")
+TERMS = ("arrival", "disturbance", "contact", "hold", "tracking", "effort", "duration", "reach")
 DEFAULT_WEIGHTS = {
     "arrival": 1e4,
     "disturbance": 1e4,
@@ -44,6 +59,7 @@ DEFAULT_WEIGHTS = {
     "tracking": 10.0,
     "effort": 1e-3,
     "duration": 0.1,
+    "reach": 0.0,
 }
 
 
@@ -52,6 +68,8 @@ class Cost(NamedTuple):
     """(...) the weighted sum (``diverged_penalty`` where diverged)."""
     terms: dict
     """name -> (...) each term, unweighted."""
+    drift: jax.Array | None = None
+    """(...) the object's drift relative to the palm from arrival to the end [m]."""
 
 
 def grasp_cost(
@@ -66,6 +84,12 @@ def grasp_cost(
     rotation_scale: float = 0.02,
     hold_tolerance: float = 0.005,
     diverged_penalty: float = 1e3,
+    arrival_time: ArrayLike | None = None,
+    smooth: bool = False,
+    window: float | None = None,
+    object_shape: int | None = None,
+    object_size: ArrayLike | None = None,
+    reach_scale: float = 0.001,
 ) -> Cost:
     """Grasp cost of rollouts of ``plan``.
 
@@ -79,6 +103,14 @@ def grasp_cost(
       rotation_scale: metres per radian of object rotation in ``disturbance``.
       hold_tolerance: object drift allowed during the hold [m].
       diverged_penalty: the cost of a diverged element.
+      arrival_time: (...) when the fingertips should be at their targets [s]
+        (default ``plan.duration``).
+      smooth: soft windows and a hold term without dead zone (module doc).
+      window: the soft windows' width [s] (default one frame interval).
+      object_shape: the object geom's ``mjtGeom`` (sphere, box or cylinder)
+        and ...
+      object_size: ... (..., 3) its ``geom_size`` [m], for ``reach``.
+      reach_scale: the smoothing length of ``reach`` [m].
 
     Raises:
       ValueError: on unknown term names in ``weights``.
@@ -88,14 +120,32 @@ def grasp_cost(
     if unknown:
         raise ValueError(f"unknown cost terms {unknown}; the terms are {list(TERMS)}")
     targets = jnp.asarray(targets)
-    end = plan.duration[..., None]  # (..., 1)
+    end = plan.duration if arrival_time is None else jnp.asarray(arrival_time)
+    end = jnp.broadcast_to(end, plan.duration.shape)[..., None]  # (..., 1)
     time = result.time.reshape((1,) * (end.ndim - 1) + result.time.shape)  # (1.., K)
-    approach = (time <= end).astype(time.dtype)  # (..., K)
-    # The recorded frame closest to the end of the plan, per element.
-    arrival_frame = jnp.argmin(jnp.abs(time - end), axis=-1)  # (...)
+    if smooth:
+        if window is not None:
+            width = float(window)
+        elif result.time.shape[0] > 1:
+            width = jax.lax.stop_gradient(result.time[1] - result.time[0])
+        else:
+            width = 1.0
+        # Gaussian weights around the arrival time and a logistic approach window:
+        # both move smoothly with the plan's timing (no argmin, no hard mask).
+        weight = jax.nn.softmax(-0.5 * jnp.square((time - end) / width), axis=-1)  # (..., K)
+        approach = jax.nn.sigmoid((end - time) / width)
 
-    def at_arrival(x):  # (..., K, ...) -> (..., ...)
-        return _take(x, arrival_frame)
+        def at_arrival(x):  # (..., K, ...) -> (..., ...)
+            w = weight.reshape(weight.shape + (1,) * (x.ndim - weight.ndim))
+            return jnp.sum(w * x, axis=weight.ndim - 1)
+
+    else:
+        approach = (time <= end).astype(time.dtype)  # (..., K)
+        # The recorded frame closest to the end of the plan, per element.
+        arrival_frame = jnp.argmin(jnp.abs(time - end), axis=-1)  # (...)
+
+        def at_arrival(x):  # (..., K, ...) -> (..., ...)
+            return _take(x, arrival_frame)
 
     tips = at_arrival(result.fingertips)  # (..., F, 3)
     arrival = jnp.mean(jnp.sum(jnp.square(tips - targets), axis=-1), axis=-1)
@@ -112,9 +162,21 @@ def grasp_cost(
     contact = force_scale * jnp.mean(low + high, axis=-1)
 
     relative = result.object_pos - result.palm_pos  # (..., K, 3)
-    change = relative[..., -1, :] - _take(relative, arrival_frame)
-    drift = jnp.sqrt(jnp.sum(jnp.square(change), axis=-1) + 1e-12)  # finite gradient at 0
-    hold = jnp.square(jax.nn.relu(drift - hold_tolerance))
+    change = relative[..., -1, :] - at_arrival(relative)
+    squared = jnp.sum(jnp.square(change), axis=-1)
+    drift = jnp.sqrt(squared + 1e-12)  # finite gradient at 0
+    hold = squared if smooth else jnp.square(jax.nn.relu(drift - hold_tolerance))
+
+    if object_shape is None or object_size is None:
+        reach = jnp.zeros_like(plan.duration)
+    else:
+        centre = at_arrival(result.object_pos)[..., None, :]  # (..., 1, 3)
+        quat = at_arrival(result.object_quat)[..., None, :]
+        local = _rotate_inverse(quat, tips - centre)  # (..., F, 3) in the object's frame
+        size = jnp.broadcast_to(jnp.asarray(object_size), (*plan.duration.shape, 3))
+        gap = signed_distance(local, size[..., None, :], object_shape)
+        gap = reach_scale * jax.nn.softplus(gap / reach_scale)
+        reach = jnp.mean(jnp.square(gap), axis=-1)
 
     tracking = jnp.mean(jnp.square(result.tracking_error), axis=-1)
     effort = jnp.mean(result.effort, axis=-1)
@@ -126,12 +188,46 @@ def grasp_cost(
         "tracking": tracking,
         "effort": effort,
         "duration": plan.duration,
+        "reach": reach,
     }
     total = sum(weights[name] * terms[name] for name in TERMS)
     total = jnp.where(
         result.diverged, jax.lax.stop_gradient(jnp.full_like(total, diverged_penalty)), total
     )
-    return Cost(total, terms)
+    return Cost(total, terms, drift)
+
+
+def signed_distance(point: jax.Array, size: jax.Array, shape: int) -> jax.Array:
+    """(...) signed distance [m] from ``point (..., 3)`` (in the geom's frame) to the
+    surface of a geom of ``mjtGeom`` ``shape`` (sphere, box or cylinder along z) with
+    ``geom_size`` ``size (..., 3)``: negative inside."""
+    import mujoco
+
+    def norm(x):  # |x| with a finite gradient at 0
+        return jnp.sqrt(jnp.sum(jnp.square(x), axis=-1) + 1e-18)
+
+    if shape == int(mujoco.mjtGeom.mjGEOM_SPHERE):
+        return norm(point) - size[..., 0]
+    if shape == int(mujoco.mjtGeom.mjGEOM_BOX):
+        q = jnp.abs(point) - size
+        outside = norm(jnp.maximum(q, 0.0))
+        return jnp.where(jnp.all(q <= 0, axis=-1), jnp.max(q, axis=-1), outside)
+    if shape == int(mujoco.mjtGeom.mjGEOM_CYLINDER):
+        radial = norm(point[..., :2]) - size[..., 0]
+        axial = jnp.abs(point[..., 2]) - size[..., 1]
+        q = jnp.stack([radial, axial], axis=-1)
+        outside = norm(jnp.maximum(q, 0.0))
+        return jnp.where(jnp.all(q <= 0, axis=-1), jnp.max(q, axis=-1), outside)
+    raise ValueError(
+        f"reach needs a sphere, box or cylinder object; the object's geom type is {shape}"
+    )
+
+
+def _rotate_inverse(quat: jax.Array, vec: jax.Array) -> jax.Array:
+    """(..., 3) ``vec`` rotated by the inverse of unit quaternion ``quat (..., 4)`` (w, x, y, z)."""
+    w, axis = quat[..., :1], -quat[..., 1:]
+    t = 2.0 * jnp.cross(axis, vec)
+    return vec + w * t + jnp.cross(axis, t)
 
 
 def _take(x: jax.Array, frame: jax.Array) -> jax.Array:

@@ -40,6 +40,7 @@ import numpy as np
 import lspb_jax
 from mjx_hand import control
 from mjx_hand.model import Hand
+from mjx_hand.objects import Objects, check_variants, object_models
 from mjx_hand.rollout import Rollout
 
 CONTACT_SLOTS = 4
@@ -51,6 +52,8 @@ class _Recorder(NamedTuple):
     """The hand's CPU model with recording sensors, and where they sit in ``sensordata``."""
 
     model: mujoco.MjModel
+    spec: mujoco.MjSpec
+    """The spec ``model`` was compiled from (object variants are edits of it)."""
     fingertips: slice
     palm: slice
     actuator_force: slice
@@ -81,6 +84,8 @@ def cpu_rollout(
     chunk_size: int | None = None,
     num_threads: int | None = None,
     reference=None,
+    objects: Objects | None = None,
+    planned_lift: bool = False,
 ) -> Rollout:
     """Roll out a batch of plans on C MuJoCo (arguments as :func:`mjx_hand.rollout`).
 
@@ -99,11 +104,9 @@ def cpu_rollout(
       ValueError: as :func:`mjx_hand.rollout`, and for a hand without its spec
         (made by ``Hand.from_model`` without ``spec=``).
     """
-    if plan.num_joints != hand.num_joints:
-        raise ValueError(
-            f"the plan drives {plan.num_joints} joints but the hand has {hand.num_joints} actuated joints "
-            f"({', '.join(hand.joint_names)})"
-        )
+    control.check_plan(hand, plan.num_joints, planned_lift)
+    if objects is not None and qpos is not None:
+        raise ValueError("pass qpos or objects, not both (each variant has its own qpos0)")
     durations = np.asarray(plan.duration)
     config = control.make_config(
         hand,
@@ -118,15 +121,19 @@ def cpu_rollout(
         remat=False,
         differentiable=False,
         max_speed=max_speed,
+        planned_lift=planned_lift,
     )
     recorder = _recorder(hand)
     m = recorder.model
     batch = plan.batch_shape
     flat = lspb_jax.Plan(*(np.asarray(x).reshape(-1, *x.shape[len(batch) :]) for x in plan))
     count = flat.points.shape[0]
+    models = variant_models(hand, objects, count)
     if reference is not None:
         reference = tuple(np.asarray(x).reshape(count, config.num_ticks, -1) for x in reference)
-    initial, controls, spec, q_ref = open_loop_inputs(hand, flat, config, qpos, reference)
+    initial, controls, spec, q_ref = open_loop_inputs(
+        hand, flat, config, qpos, reference, models=None if objects is None else models
+    )
     num_threads = threads() if num_threads is None else int(num_threads)
     nstep = config.num_ticks * config.substeps
     if chunk_size is None:
@@ -138,7 +145,7 @@ def cpu_rollout(
             end = min(begin + chunk_size, count)
             steps = np.repeat(controls[begin:end], config.substeps, axis=1)
             state, sensors = pool.rollout(
-                [m] * (end - begin),
+                models[begin:end],
                 datas,
                 initial[begin:end],
                 steps,
@@ -151,10 +158,11 @@ def cpu_rollout(
                 recorder,
                 config,
                 initial[begin:end],
-                flat.points[begin:end, 0],
+                flat.points[begin:end, 0, : hand.num_joints],
                 state,
                 sensors,
                 q_ref[begin:end],
+                models[begin:end],
             )
     out = records.as_rollout(config)
     return Rollout(out.time, *(x.reshape(*batch, *x.shape[1:]) for x in out[1:]))
@@ -170,24 +178,32 @@ class OpenLoop(NamedTuple):
     control_spec: int
     """The mjtState bits of a control vector."""
     q_ref: np.ndarray
-    """(B, ticks, J) the reference at every tick's start [rad]."""
+    """(B, ticks, J) the joints' reference at every tick's start [rad]."""
 
 
 def open_loop_inputs(
-    hand: Hand, plan: lspb_jax.Plan, config: control.Config, qpos=None, reference=None
+    hand: Hand,
+    plan: lspb_jax.Plan,
+    config: control.Config,
+    qpos=None,
+    reference=None,
+    models=None,
 ) -> OpenLoop:
     """The control law as open-loop inputs, for a plan with one batch dimension
-    (``reference``: its ``(q, qd)`` at the ticks, if already evaluated)."""
+    (``reference``: its ``(q, qd)`` at the ticks, if already evaluated; ``models``:
+    each element's model, whose ``qpos0`` it starts from, default the hand's)."""
     m = hand.mj_model
+    J = hand.num_joints
     B = plan.points.shape[0]
     ticks = control.tick_times(config, plan.points.dtype)
     if reference is None:  # the reference at every tick's start, for the whole batch at once
         sample = lspb_jax.evaluate(plan_like(plan), ticks)
         reference = (sample.q, sample.qd)
-    q_ref = np.asarray(reference[0], np.float64)  # (B, ticks, J)
+    planned = np.asarray(reference[0], np.float64)  # (B, ticks, J [+ 1])
+    q_ref = planned[..., :J]
     target = control.actuator_target(
         q_ref,
-        np.asarray(reference[1], np.float64),
+        np.asarray(reference[1], np.float64)[..., :J],
         tuple(np.asarray(g, np.float64) for g in control.position_gains(hand)),
         config.velocity_feedforward,
     )
@@ -200,11 +216,17 @@ def open_loop_inputs(
         mocap_bodies = np.flatnonzero(m.body_mocapid >= 0)
         mocap0 = np.zeros((m.nmocap, 3))
         mocap0[m.body_mocapid[mocap_bodies]] = m.body_pos[mocap_bodies]
-        mocap = np.broadcast_to(mocap0, (config.num_ticks, m.nmocap, 3)).copy()
-        if hand.palm_mocap_id is not None and config.lift_height:
-            mocap[:, hand.palm_mocap_id, 2] += control.lift(ticks.astype(np.float64), config)
-        controls[..., m.nu :] = mocap.reshape(config.num_ticks, -1)
-    initial = _initial_states(hand, m, np.asarray(plan.points)[:, 0], qpos)
+        mocap = np.broadcast_to(mocap0, (B, config.num_ticks, m.nmocap, 3)).copy()
+        if config.planned_lift:
+            mocap[..., hand.palm_mocap_id, 2] += planned[..., J]
+        elif hand.palm_mocap_id is not None and config.lift_height:
+            mocap[..., hand.palm_mocap_id, 2] += control.lift(ticks.astype(np.float64), config)
+        controls[..., m.nu :] = mocap.reshape(B, config.num_ticks, -1)
+    if models is None:
+        base = np.asarray(hand.qpos0 if qpos is None else qpos, np.float64)[None]
+    else:
+        base = np.stack([model.qpos0 for model in models])
+    initial = _initial_states(hand, m, np.asarray(plan.points)[:, 0, :J], base)
     return OpenLoop(initial, controls, spec, q_ref)
 
 
@@ -247,7 +269,9 @@ class _Records:
         arrays = {name: np.zeros((count, K, *shape)) for name, shape in shapes.items()}
         return cls(arrays, np.zeros(count, bool))
 
-    def fill(self, rows, hand, recorder, config, initial, first_points, state, sensors, q_ref):
+    def fill(
+        self, rows, hand, recorder, config, initial, first_points, state, sensors, q_ref, models
+    ):
         """Record one chunk: ``state`` (b, steps, nstate), ``sensors`` (b, steps, nsensordata),
         from ``initial`` (b, nstate) states at the plans' ``first_points`` (b, J)."""
         m = recorder.model
@@ -276,7 +300,7 @@ class _Records:
         frame_qpos, frame_qvel, frame_sensors = take(qpos), take(qvel), take(sensors)
         if np.any(good_tick < 0):  # bad from the first tick: the initial state's record
             frame_qpos, frame_qvel, frame_sensors = _initial_records(
-                m,
+                models,
                 hand,
                 initial,
                 first_points,
@@ -320,11 +344,11 @@ class _Records:
         )
 
 
-def _initial_states(hand: Hand, m: mujoco.MjModel, first_points, qpos) -> np.ndarray:
-    """(B, nstate) full physics states: the plan's first point, at rest (as the MJX rollout)."""
-    base = np.asarray(hand.qpos0 if qpos is None else qpos, np.float64)
+def _initial_states(hand: Hand, m: mujoco.MjModel, first_points, base) -> np.ndarray:
+    """(B, nstate) full physics states: the plan's first point, at rest (as the MJX rollout),
+    from ``base`` (1 or B, nq) configurations."""
     # hand.full_qpos in NumPy (no JAX dispatch here): coupled joints follow their drivers.
-    full = np.repeat(base[None], len(first_points), 0)  # (B, nq)
+    full = np.broadcast_to(base, (len(first_points), base.shape[-1])).copy()  # (B, nq)
     full[:, hand.qpos_ids] = first_points
     for target, source, gain in hand.coupled:
         full[:, target] = gain * full[:, source]
@@ -338,13 +362,14 @@ def _initial_states(hand: Hand, m: mujoco.MjModel, first_points, qpos) -> np.nda
     return states
 
 
-def _initial_records(m, hand, initial, first_points, none_good, frames):
+def _initial_records(models, hand, initial, first_points, none_good, frames):
     """Frames of elements bad from their first tick: the initial state's forward pass
     (qpos at the plan's first point, at rest, actuators at that point), as in MJX."""
-    d = mujoco.MjData(m)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     frame_qpos, frame_qvel, frame_sensors = (x.copy() for x in frames)
     for b in np.flatnonzero(none_good.any(-1)):
+        m = models[b]
+        d = mujoco.MjData(m)
         mujoco.mj_resetData(m, d)
         mujoco.mj_setState(m, d, initial[b], spec)
         d.ctrl[hand.actuator_ids] = first_points[b]
@@ -410,4 +435,21 @@ def _recorder(hand: Hand) -> _Recorder:
         raise RuntimeError(
             f"recording sensors take {m.nsensordata - start} values, expected {contacts.stop - start}"
         )
-    return _Recorder(m, fingertips, palm, actuator_force, contacts)
+    return _Recorder(m, spec, fingertips, palm, actuator_force, contacts)
+
+
+@functools.lru_cache(maxsize=8)
+def _variant_models(hand: Hand, key) -> tuple:
+    """The recording model of each object variant (``key``: the variants' arrays as bytes)."""
+    radius, mass, friction, offset = (np.frombuffer(k, np.float64) for k in key)
+    objects = Objects(radius, mass, friction, offset.reshape(-1, 2))
+    return tuple(object_models(hand, objects, spec=_recorder(hand).spec))
+
+
+def variant_models(hand: Hand, objects: Objects | None, count: int) -> list:
+    """``count`` recording models: the hand's, or element ``b``'s variant ``b % M``."""
+    if objects is None:
+        return [_recorder(hand).model] * count
+    check_variants(objects, count)
+    models = _variant_models(hand, tuple(np.asarray(x, np.float64).tobytes() for x in objects))
+    return list(models) * (count // objects.count)

@@ -13,7 +13,16 @@ Forward calls (``objective(durations, accels)``) run on ``backend``:
 
 The rollout has a static length: plans may end at any time up to
 ``max_duration``; the palm starts lifting ``settle`` after that and the
-rollout ends ``hold`` after the lift. A plan longer than ``max_duration`` is
+rollout ends ``hold`` after the lift. With ``planned_lift`` the lift is the
+plan's own last coordinate (the palm's rise [m], see :func:`mjx_hand.pick_task`):
+it starts when the plan says, arrival is the via point before the last, and
+the rollout ends ``hold`` after ``max_duration``.
+
+With ``objects`` (``M`` variants, :mod:`mjx_hand.objects`) every setting is
+rolled out on every variant: its cost terms are the means over the variants,
+and ``Evaluation.success`` the fraction of variants still held at the end
+(drift relative to the palm at most ``success_drift``). A batch of ``B``
+settings is ``B * M`` rollouts. A plan longer than ``max_duration`` is
 flagged (``feasible`` False), as is one with an infeasible joint; their cost
 is ``infeasible_penalty`` with zero gradient, and other elements are
 unaffected.
@@ -40,6 +49,7 @@ from mjx_hand.control import make_config, tick_times
 from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
 from mjx_hand.cpu_rollout import cpu_rollout, cpu_values_per_step
 from mjx_hand.model import Hand, mjx
+from mjx_hand.objects import Objects, object_geom, object_sizes
 from mjx_hand.rollout import rollout
 from mjx_hand.task import Task
 
@@ -52,7 +62,9 @@ class Evaluation(NamedTuple):
     feasible: jax.Array
     """(B,) the plan is feasible and ends within ``max_duration``."""
     diverged: jax.Array
-    """(B,) the rollout diverged (see :func:`mjx_hand.rollout`)."""
+    """(B,) the rollout diverged (see :func:`mjx_hand.rollout`), on any object variant."""
+    success: jax.Array | None = None
+    """(B,) fraction of object variants held at the end (0 where infeasible or diverged)."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -82,6 +94,12 @@ class Objective:
     """Extra keyword arguments of :func:`mjx_hand.grasp_cost`, as ``(name, value)`` pairs."""
     backend: str = "auto"
     """What runs forward calls: ``"mjx"``, ``"mujoco"`` or ``"auto"`` (see the module doc)."""
+    planned_lift: bool = False
+    """The plans' last coordinate is the palm's rise [m] (see the module doc)."""
+    objects: Objects | None = None
+    """Object variants every setting is rolled out on (see the module doc)."""
+    success_drift: float = 0.005
+    """Largest drift [m] of a held object, for ``Evaluation.success``."""
 
     def __post_init__(self):
         resolve_backend(self.backend)  # an unknown name fails here, not at the first call
@@ -119,9 +137,11 @@ class Objective:
             task = default_task(hand)
         points = np.asarray(task.points if points is None else points, np.float32)
         targets = np.asarray(task.targets if targets is None else targets, np.float32)
-        if points.ndim != 2 or points.shape[1] != hand.num_joints or points.shape[0] < 2:
+        J = hand.num_joints + int(bool(options.get("planned_lift", False)))
+        if points.ndim != 2 or points.shape[1] != J or points.shape[0] < 2:
             raise ValueError(
-                f"points has shape {points.shape}; expected (n >= 2, {hand.num_joints}) for the hand's joints"
+                f"points has shape {points.shape}; expected (n >= 2, {J}) for the hand's joints"
+                + (" and the palm's rise (planned_lift)" if J > hand.num_joints else "")
             )
         if targets.shape != (hand.num_fingertips, 3):
             raise ValueError(
@@ -151,6 +171,15 @@ class Objective:
             **known,
         )
 
+    def with_objects(self, objects: Objects | None) -> Objective:
+        """This objective on other object variants (held-out ones, say)."""
+        return dataclasses.replace(self, objects=objects)
+
+    @property
+    def num_variants(self) -> int:
+        """Rollouts per setting: the object variants (1 without)."""
+        return 1 if self.objects is None else self.objects.count
+
     def with_backend(self, backend: str) -> Objective:
         """This objective with forward calls on ``backend`` (itself if unchanged)."""
         if backend == self.backend:
@@ -170,6 +199,8 @@ class Objective:
     @property
     def horizon(self) -> float:
         """Simulated time of every rollout [s]."""
+        if self.planned_lift:
+            return self.max_duration + self.hold
         lift = self.lift_duration + self.hold if self.lift_height else self.hold
         return self.lift_start + lift
 
@@ -207,18 +238,42 @@ class Objective:
             ctrl_dt=self.ctrl_dt,
             stride=self.stride,
             horizon=self.horizon,
-            lift_height=self.lift_height,
+            lift_height=0.0 if self.planned_lift else self.lift_height,
             lift_start=self.lift_start,
             lift_duration=self.lift_duration,
+            planned_lift=self.planned_lift,
         )
+
+    def _tiled(self, tree):
+        """Each batch element ``num_variants`` times in a row (element ``b * M + m``: variant m)."""
+        M = self.num_variants
+        if M == 1:
+            return tree
+        return jax.tree.map(lambda x: jnp.repeat(x, M, axis=0), tree)
+
+    def _variants_for(self, batch_shape) -> Objects | None:
+        if self.objects is None:
+            return None
+        if len(batch_shape) != 1:
+            raise ValueError(
+                f"an objective with objects takes one batch dimension; got batch {batch_shape}"
+            )
+        return self.objects
 
     def _evaluate_cpu(self, durations, accels, points) -> Evaluation:
         """A forward batch on C MuJoCo: plan, reference and score in two jitted programs,
         simulate in ``mujoco.rollout``."""
+        objects = self._variants_for(durations.shape[:-1])
         planned, feasible, reference = self._jit("plan_reference", self._plan_reference)(
             durations, accels, points
         )
-        out = cpu_rollout(self.hand, planned, reference=reference, **self._rollout_options())
+        reference = tuple(np.repeat(np.asarray(r), self.num_variants, axis=0) for r in reference)
+        tiled = lspb_jax.Plan(
+            *(np.repeat(np.asarray(x), self.num_variants, axis=0) for x in planned)
+        )
+        out = cpu_rollout(
+            self.hand, tiled, reference=reference, objects=objects, **self._rollout_options()
+        )
         dtype = planned.points.dtype
         out = out._replace(
             **{f: np.asarray(getattr(out, f), dtype) for f in out._fields if f != "diverged"}
@@ -240,26 +295,84 @@ class Objective:
         sample = lspb_jax.evaluate(planned, tick_times(config, planned.points.dtype))
         return planned, feasible, (sample.q, sample.qd)
 
+    def arrival_time(self, planned: lspb_jax.Plan) -> jax.Array:
+        """(...) when the fingertips should be at their targets [s]: the plan's end, or with
+        ``planned_lift`` the via point before the last (where the lift segment starts)."""
+        if self.planned_lift:
+            return jnp.sum(planned.durations[..., :-1], axis=-1)
+        return planned.duration
+
+    def _object_geometry(self) -> dict:
+        """``object_shape`` and ``object_size`` (M or 1, 3) for the cost's reach term."""
+        from mjx_hand.cost import signed_distance
+
+        if self.hand.object_body_id is None:
+            return {}
+        try:
+            geom = object_geom(self.hand)
+        except ValueError:
+            return {}
+        shape = int(self.hand.mj_model.geom_type[geom])
+        try:
+            signed_distance(jnp.zeros(3), jnp.ones(3), shape)
+        except ValueError:
+            return {}
+        if self.objects is None:
+            size = self.hand.mj_model.geom_size[geom][None]
+        else:
+            size = object_sizes(self.hand, self.objects)
+        return {"object_shape": shape, "object_size": np.asarray(size, np.float32)}
+
     def _score(self, planned, feasible, out) -> Evaluation:
-        targets = jnp.broadcast_to(
-            jnp.asarray(self.targets), (*planned.duration.shape, *self.targets.shape)
+        """Score rollouts (``B * M`` of them, variant-major within each setting) of ``B`` plans."""
+        M = self.num_variants
+        tiled = self._tiled(planned)
+        batch = tiled.duration.shape
+        targets = jnp.broadcast_to(jnp.asarray(self.targets), (*batch, *self.targets.shape))
+        options = dict(self.cost_options)
+        geometry = self._object_geometry()
+        if geometry:
+            size = jnp.asarray(geometry["object_size"])
+            geometry["object_size"] = (
+                jnp.tile(size, (batch[0] // size.shape[0], 1))
+                if (size.shape[0] > 1)
+                else jnp.broadcast_to(size[0], (*batch, 3))
+            )
+        cost = grasp_cost(
+            tiled,
+            out,
+            targets,
+            weights=self.weights,
+            arrival_time=self.arrival_time(tiled),
+            **geometry,
+            **options,
         )
-        cost = grasp_cost(planned, out, targets, weights=self.weights, **dict(self.cost_options))
+        held = (~out.diverged) & (cost.drift <= self.success_drift)
+
+        def mean(x):  # (B * M,) -> (B,)
+            return x if M == 1 else jnp.mean(x.reshape(-1, M), axis=-1)
+
+        total = mean(cost.total)
+        terms = {name: mean(value) for name, value in cost.terms.items()}
+        diverged = out.diverged if M == 1 else jnp.any(out.diverged.reshape(-1, M), axis=-1)
+        success = jnp.where(feasible, mean(held.astype(total.dtype)), 0.0)
         total = jnp.where(
             feasible,
-            cost.total,
-            jax.lax.stop_gradient(jnp.full_like(cost.total, self.infeasible_penalty)),
+            total,
+            jax.lax.stop_gradient(jnp.full_like(total, self.infeasible_penalty)),
         )
-        return Evaluation(Cost(total, cost.terms), feasible, out.diverged)
+        return Evaluation(Cost(total, terms, mean(cost.drift)), feasible, diverged, success)
 
     def evaluate(self, durations, accels, points) -> Evaluation:
         """The unjitted batch evaluation on MJX (to compose under your own jit/grad/vmap)."""
         planned, feasible = self._plan(durations, accels, points)
+        objects = self._variants_for(planned.duration.shape)
         out = rollout(
             self.hand,
-            planned,
+            self._tiled(planned),
             remat=self.remat,
             differentiable=self.differentiable,
+            objects=objects,
             **self._rollout_options(),
         )
         return self._score(planned, feasible, out)
@@ -274,14 +387,14 @@ class Objective:
         sizes sweep chunks.
         """
         if self.forward_backend == "mujoco":
-            return int(8 * self.num_steps * cpu_values_per_step(self.hand))
+            return int(8 * self.num_steps * cpu_values_per_step(self.hand) * self.num_variants)
         with jax.numpy_rank_promotion("allow"):
             data = jax.eval_shape(mjx.make_data, self.hand.model)
         state = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(data))
         frames = self.num_steps // int(round(self.ctrl_dt / self.hand.timestep)) // self.stride
         J, F = self.hand.num_joints, self.hand.num_fingertips
         record = frames * (3 * J + 3 * F + 3 + 4 + 3 + F + 2) * 4
-        return int(16 * state + record)
+        return int((16 * state + record) * self.num_variants)
 
     def fingerprint(self) -> dict:
         """A JSON-able description of everything that determines the objective's values."""
@@ -305,6 +418,9 @@ class Objective:
             "infeasible_penalty": self.infeasible_penalty,
             "cost_options": json.loads(json.dumps(dict(self.cost_options))),
             "backend": self.forward_backend,
+            "planned_lift": self.planned_lift,
+            "objects": None if self.objects is None else self.objects.digest(),
+            "success_drift": self.success_drift,
         }
 
 

@@ -29,6 +29,7 @@ from lspb_jax.realtime import advance
 from mjx_hand import control
 from mjx_hand import differentiable as _differentiable
 from mjx_hand.model import Hand, mjx
+from mjx_hand.objects import Objects, batched_model, check_variants, model_axes
 
 
 class Rollout(NamedTuple):
@@ -75,6 +76,8 @@ def rollout(
     differentiable: bool = False,
     max_speed: float = 100.0,
     qpos: jax.Array | None = None,
+    objects: Objects | None = None,
+    planned_lift: bool = False,
 ) -> Rollout:
     """Roll out a batch of plans on the hand.
 
@@ -101,15 +104,17 @@ def rollout(
       max_speed: joint speed [rad/s or m/s] above which an element is diverged.
       qpos: (nq,) initial configuration (default the model's; the actuated
         joints start at the plan's first point).
+      objects: object variants (:mod:`mjx_hand.objects`), ``M`` of them, ``M``
+        dividing the batch's size: flat element ``b`` runs on the model with
+        variant ``b % M``, from that model's ``qpos0``.
+      planned_lift: the plan has ``J + 1`` coordinates, the last the palm's
+        rise [m] above its initial height (the palm must be a mocap body),
+        sent every tick like the joints' references; ``lift_height`` is 0.
 
     Returns:
       :class:`Rollout`.
     """
-    if plan.num_joints != hand.num_joints:
-        raise ValueError(
-            f"the plan drives {plan.num_joints} joints but the hand has {hand.num_joints} actuated joints "
-            f"({', '.join(hand.joint_names)})"
-        )
+    control.check_plan(hand, plan.num_joints, planned_lift)
     traced = isinstance(plan.duration, jax.core.Tracer)
     config = control.make_config(
         hand,
@@ -124,21 +129,38 @@ def rollout(
         remat=remat,
         differentiable=differentiable,
         max_speed=max_speed,
+        planned_lift=planned_lift,
     )
     batch = plan.batch_shape
     flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[len(batch) :]), plan)
-    base = jnp.asarray(hand.qpos0 if qpos is None else qpos)
+    if objects is None:
+        model, batched = hand.model, None
+        base = jnp.asarray(hand.qpos0 if qpos is None else qpos)
+    else:
+        count = int(np.prod(batch, dtype=int))
+        check_variants(objects, count)
+        if qpos is not None:
+            raise ValueError("pass qpos or objects, not both (each variant has its own qpos0)")
+        variants = batched_model(hand, objects)
+        repeats = count // objects.count
+        leaves = jax.tree.leaves(variants.model)
+        for i in variants.batched:
+            leaves[i] = jnp.tile(leaves[i], (repeats,) + (1,) * (leaves[i].ndim - 1))
+        model = jax.tree.unflatten(jax.tree.structure(variants.model), leaves)
+        batched = variants.batched
+        base = jnp.asarray(np.tile(variants.qpos0, (repeats, 1)), flat.points.dtype)
     # MJX relies on implicit rank promotion; allow it whatever the caller's setting.
     with jax.numpy_rank_promotion("allow"):
-        out = _compiled(hand, config)(hand.model, flat, base)
+        out = _compiled(hand, config, batched)(model, flat, base)
     time, rest = out[0], out[1:]
     rest = [x.reshape(*batch, *x.shape[1:]) for x in rest]
     return Rollout(time, *rest)
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled(hand: Hand, config: control.Config):
-    """One jitted batched rollout per hand and configuration."""
+def _compiled(hand: Hand, config: control.Config, batched: tuple[int, ...] | None = None):
+    """One jitted batched rollout per hand, configuration and object batching
+    (``batched``: the model's per-element leaves, None: one model and qpos for all)."""
     gains = control.position_gains(hand)
     physics_step = _differentiable.step if config.differentiable else mjx.step
     physics_forward = _differentiable.forward if config.differentiable else mjx.forward
@@ -146,11 +168,12 @@ def _compiled(hand: Hand, config: control.Config):
     object_qpos = hand.object_qpos_address
     fingertip_bodies = np.asarray(hand.fingertip_body_ids)  # NumPy: _compiled may run under a trace
     object_body = -1 if hand.object_body_id is None else hand.object_body_id
+    J = hand.num_joints
 
     def one(model, plan, base):
         data = mjx.make_data(model)
-        qpos = hand.full_qpos(plan.points[0], base)
-        data = data.replace(qpos=qpos, ctrl=data.ctrl.at[hand.actuator_ids].set(plan.points[0]))
+        qpos = hand.full_qpos(plan.points[0, :J], base)
+        data = data.replace(qpos=qpos, ctrl=data.ctrl.at[hand.actuator_ids].set(plan.points[0, :J]))
         data = physics_forward(model, data)
         mocap0 = data.mocap_pos
         state = lspb_jax.realtime_init(plan)
@@ -159,11 +182,12 @@ def _compiled(hand: Hand, config: control.Config):
             data, state, diverged = carry
             time = index * config.ctrl_dt
             sample, state = advance(plan, state, time)
-            target = control.actuator_target(
-                sample.q, sample.qd, gains, config.velocity_feedforward
-            )
+            q_ref, qd_ref = sample.q[:J], sample.qd[:J]
+            target = control.actuator_target(q_ref, qd_ref, gains, config.velocity_feedforward)
             ctrl = data.ctrl.at[hand.actuator_ids].set(target)
-            if palm_mocap is not None and config.lift_height:
+            if config.planned_lift:
+                mocap = mocap0.at[palm_mocap, 2].add(sample.q[J])
+            elif palm_mocap is not None and config.lift_height:
                 mocap = mocap0.at[palm_mocap, 2].add(control.lift(time, config))
             else:
                 mocap = mocap0
@@ -181,7 +205,7 @@ def _compiled(hand: Hand, config: control.Config):
             data = jax.tree.map(
                 lambda n, o: jnp.where(diverged, jax.lax.stop_gradient(o), n), new, data
             )
-            return (data, state, diverged), sample.q
+            return (data, state, diverged), q_ref
 
         def frame(carry, indices):
             carry, q_ref = jax.lax.scan(tick, carry, indices)
@@ -197,11 +221,13 @@ def _compiled(hand: Hand, config: control.Config):
         (data, state, diverged), records = jax.lax.scan(frame, carry, indices)
         return (*records, diverged)
 
-    batched = jax.vmap(one, in_axes=(None, 0, None))
-
     def run(model, plan, base):
         time = (jnp.arange(config.num_ticks // config.stride) + 1) * config.stride * config.ctrl_dt
-        return (time, *batched(model, plan, base))
+        if batched is None:
+            axes = (None, 0, None)
+        else:
+            axes = (model_axes(model, batched), 0, 0)
+        return (time, *jax.vmap(one, in_axes=axes)(model, plan, base))
 
     return jax.jit(run)
 

@@ -25,11 +25,12 @@ from mjx_hand.model import Hand, _common_root
 
 class Task(NamedTuple):
     points: np.ndarray
-    """(3, J) via points [rad]: pre-grasp, approach, grasp."""
+    """(n, J) via points [rad]: pre-grasp, approach, grasp (:func:`pick_task`: then the
+    lifted grasp, with the palm's rise [m] as one more coordinate)."""
     durations: np.ndarray
-    """(2,) segment durations [s]."""
+    """(n-1,) segment durations [s]."""
     accels: np.ndarray
-    """(3, J) blend accelerations [rad/s^2] (feasible: twice the sufficient bounds)."""
+    """(n, J) blend accelerations [rad/s^2] (feasible: twice the sufficient bounds, plus 1)."""
     targets: np.ndarray
     """(F, 3) fingertip targets on the object, world frame [m]."""
     residual: np.ndarray
@@ -134,3 +135,43 @@ def _spread(direction: np.ndarray, min_angle: np.ndarray, iterations: int = 200)
     if not spread:
         return direction  # far enough apart already: exactly as given
     return np.stack([np.cos(angle), np.sin(angle), np.zeros(count)], axis=1)
+
+
+def pick_task(
+    hand: Hand,
+    *,
+    lift_height: float = 0.06,
+    durations: tuple[float, float, float] = (0.4, 0.3, 0.4),
+    press: float = 0.008,
+    standoff: float = 0.012,
+    gap: float = 0.01,
+) -> Task:
+    """Pick and lift in one plan: :func:`default_task`'s three poses, then a lift segment.
+
+    The plan has ``J + 1`` coordinates (for ``Objective(planned_lift=True)``):
+    the hand's joints, and the palm's rise [m] above its start. Its four via
+    points are pre-grasp, approach and grasp at rise 0, then the grasp pose
+    at rise ``lift_height``; so the lift is an LSPB segment like the others,
+    and its blend accelerations set how hard the held object is accelerated.
+    ``press`` (deeper than :func:`default_task`'s, so that smaller objects of a
+    randomized set are still squeezed) and the rest as in :func:`default_task`.
+    """
+    if hand.palm_mocap_id is None:
+        raise ValueError(
+            "pick_task lifts the palm, which must be a mocap body (mjx_hand.scene adds one)"
+        )
+    if not lift_height > 0:
+        raise ValueError(f"lift_height = {lift_height} must be positive")
+    if len(durations) != 3 or min(durations) <= 0:
+        raise ValueError(f"durations = {durations}: expected three positive segment durations [s]")
+    grasp = default_task(
+        hand, press=press, standoff=standoff, durations=tuple(durations[:2]), gap=gap
+    )
+    J = hand.num_joints
+    points = np.zeros((4, J + 1), np.float32)
+    points[:3, :J] = grasp.points
+    points[3, :J] = grasp.points[2]
+    points[3, J] = lift_height
+    durations = np.asarray(durations, np.float32)
+    accels = 2.0 * np.asarray(lspb_jax.accel_bounds(points, durations)) + 1.0
+    return Task(points, durations, accels.astype(np.float32), grasp.targets, grasp.residual)

@@ -64,7 +64,8 @@ class TuneResult(NamedTuple):
     """Steps run (including those before a resume)."""
     stopped_early: bool
     rollouts: int
-    """Rollouts run: ``steps * B`` (each a forward and a backward pass)."""
+    """Rollouts run: ``steps * B`` times the objective's object variants (each a forward
+    and a backward pass)."""
     params: dict
     """The final unconstrained parameters (name -> (B, ...)) ..."""
     opt_state: object
@@ -299,7 +300,7 @@ def tune(
         history=stacked,
         steps=k,
         stopped_early=bool(stopped_early),
-        rollouts=k * B,
+        rollouts=k * B * getattr(objective, "num_variants", 1),
         params=jax.device_get(params),
         opt_state=jax.device_get(opt_state),
     )

@@ -230,23 +230,31 @@ def test_tune_timing(tmp_path, capsys):
         assert int(f["step"]) == 2
 
 
-def test_compare_methods(tmp_path, swept, capsys):
-    args = [*SHORT, "--budget", "4", "--population", "4"]
+def test_compare_methods_sampling_methods(tmp_path, capsys):
+    """The comparison's sampling side end to end (the default hand's pick task on C MuJoCo;
+    its gradient side is mjx_hand.search.gradient_descent, tested in test_pick.py)."""
+    args = ["--seeds", "3", "--budget", "8", "--objects", "2", "--held-out", "2",
+            "--reference", "8", "--population", "4", "--methods", "grid,random,cem"]  # fmt: skip
     _, table = run("compare_methods", *args, "--out", str(tmp_path), "--name", "c", capsys=capsys)
-    metrics = common_outputs(tmp_path / "c")
-    for method in ("grid", "random", "cem", "gradient"):
-        assert metrics[method]["rollouts"] == 4, method
-        assert metrics[method]["best"] > 0
-        assert f"| {method} |" in table
+    metrics = load(tmp_path / "c", "metrics.json")
+    assert load(tmp_path / "c", "env.json")["forward_backend"] == "mujoco"
     with np.load(tmp_path / "c" / "curves.npz") as f:
         curves = {k: f[k] for k in f.files}
-    # Random search and CEM draw distinct settings (a broken sampler repeats one).
-    for method in ("random", "cem"):
-        assert len(np.unique(curves[f"{method}_cost"])) == 4, (method, curves[f"{method}_cost"])
-    # The 2 x 2 grid is the same four settings sweep_accelerations --grid 2 scores
-    # through mjx_hand.sweep: the two code paths must agree on every cost.
-    with np.load(swept[1] / "arrays.npz") as f:
-        np.testing.assert_allclose(np.sort(curves["grid_cost"]), np.sort(f["total"]), rtol=1e-5)
-    assert (tmp_path / "c" / "cost_vs_rollouts.png").stat().st_size > 10_000
-    # The two scripts tuned with the tests' compiled step: still one compile of it.
-    assert COMPILES.count("jit(step)") == 1, COMPILES
+    for regime, methods in (("2d", ("grid", "random", "cem")), ("full", ("random", "cem"))):
+        out = metrics["regimes"][regime]
+        best = out["best_known_all"]
+        for method in methods:
+            m = out[method]
+            curve = curves[f"{regime}_{method}_best"]
+            assert m["fre"] == curve.shape[1] * 2  # 2 objects: two rollouts per setting
+            # Best-so-far never rises, and the best known is the lowest anything found.
+            assert np.all(np.diff(curve, axis=1) <= 0) and np.min(curve) >= best - 1e-9
+            assert f"| {method} |" in table
+        # Seeds differ: random search's three seeds do not find one and the same cost.
+        assert len(np.unique(curves[f"{regime}_random_best"][:, -1])) == 3
+    assert out["dims"] == 4 * 13 + 3  # every blend of 13 coordinates at 4 via points, 3 durations
+    held = metrics["held_out_success"]
+    assert set(held) >= {"default", "2d_grid", "2d_cem", "full_cem"}
+    for row in held.values():
+        assert row["success"] in (0.0, 0.5, 1.0)  # 2 held-out objects
+    assert (tmp_path / "c" / "best_so_far_full.png").stat().st_size > 10_000

@@ -1,0 +1,235 @@
+"""Randomized objects: the hand's object scaled, weighed, roughened and moved, per batch element.
+
+An :class:`Objects` holds ``M`` variants of the hand's free object as factors
+of the nominal one:
+
+- ``radius_scale``: the object's size (every dimension of its geom) times
+  this, about its lowest point, so a resting object still rests on its support;
+- ``mass_scale``: its mass times this (inertia from the scaled geom);
+- ``friction``: its sliding friction coefficient. The object's geom gets the
+  model's highest geom priority, so this is the friction of every contact
+  it makes (MuJoCo otherwise takes the larger of the two geoms' values);
+- ``offset``: a horizontal displacement of its initial position [m].
+
+:func:`sample_objects` draws them, seeded and reproducible;
+:func:`held_out_objects` draws from a separate stream, for evaluation only.
+:func:`object_models` compiles one ``mujoco.MjModel`` per variant from the
+hand's spec (MuJoCo's compiler derives everything else: inertia, invweights,
+bounding volumes, ``qpos0``); :func:`batched_model` stacks their MJX models,
+batching only the fields that differ.
+
+Dimensions: ``M`` object variants.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjx_hand.model import Hand, compile_spec, mjx
+
+RANGES = {"radius": (0.8, 1.2), "mass": (0.5, 2.0), "friction": (0.4, 1.0), "placement": 0.01}
+"""The default randomization: radius +-20%, mass x0.5-2, friction 0.4-1.0, placement +-1 cm."""
+_TRAIN_STREAM, _HELD_OUT_STREAM = 0, 1
+
+
+class Objects(NamedTuple):
+    """``M`` variants of the hand's object (see the module doc)."""
+
+    radius_scale: np.ndarray
+    """(M,) size factor."""
+    mass_scale: np.ndarray
+    """(M,) mass factor."""
+    friction: np.ndarray
+    """(M,) sliding friction coefficient."""
+    offset: np.ndarray
+    """(M, 2) horizontal displacement of the initial position [m]."""
+
+    @property
+    def count(self) -> int:
+        return int(np.shape(self.radius_scale)[0])
+
+    def take(self, index) -> Objects:
+        """The variants at ``index`` (an int array or slice)."""
+        return Objects(*(np.asarray(x)[index] for x in self))
+
+    def tile(self, repeats: int) -> Objects:
+        """The set ``repeats`` times over, [o0, o1, ..., o0, o1, ...] (element ``b`` is ``b % M``)."""
+        return Objects(*(np.concatenate([np.asarray(x)] * repeats) for x in self))
+
+    def digest(self) -> list:
+        """A JSON-able record of the variants (for fingerprints)."""
+        return [np.asarray(x, np.float64).round(12).tolist() for x in self]
+
+
+def nominal_objects(friction: float, count: int = 1) -> Objects:
+    """``count`` copies of the nominal object with sliding friction ``friction``."""
+    ones = np.ones(count)
+    return Objects(ones, ones.copy(), np.full(count, float(friction)), np.zeros((count, 2)))
+
+
+def sample_objects(
+    count: int,
+    seed: int = 0,
+    *,
+    radius: tuple[float, float] = RANGES["radius"],
+    mass: tuple[float, float] = RANGES["mass"],
+    friction: tuple[float, float] = RANGES["friction"],
+    placement: float = RANGES["placement"],
+    held_out: bool = False,
+) -> Objects:
+    """``count`` random object variants (a training set; ``held_out`` for evaluation).
+
+    ``radius_scale`` and ``friction`` are uniform in their ranges, ``mass_scale``
+    log-uniform, ``offset`` uniform in the square ``[-placement, placement]^2``.
+    The same ``(count, seed, held_out)`` gives the same variants; training and
+    held-out sets come from separate streams, so they never coincide.
+    """
+    if count < 1:
+        raise ValueError(f"count = {count} must be at least 1")
+    for name, (low, high) in (("radius", radius), ("mass", mass), ("friction", friction)):
+        if not 0 < low <= high:
+            raise ValueError(f"{name} = ({low}, {high}) must satisfy 0 < low <= high")
+    if placement < 0:
+        raise ValueError(f"placement = {placement} must be >= 0")
+    stream = _HELD_OUT_STREAM if held_out else _TRAIN_STREAM
+    rng = np.random.default_rng([int(seed), stream])
+    return Objects(
+        radius_scale=rng.uniform(*radius, count),
+        mass_scale=np.exp(rng.uniform(np.log(mass[0]), np.log(mass[1]), count)),
+        friction=rng.uniform(*friction, count),
+        offset=rng.uniform(-placement, placement, (count, 2)),
+    )
+
+
+def held_out_objects(count: int, seed: int = 0, **ranges) -> Objects:
+    """``sample_objects(count, seed, held_out=True, **ranges)``: never used for tuning."""
+    return sample_objects(count, seed, held_out=True, **ranges)
+
+
+def check_variants(objects: Objects, count: int) -> None:
+    """A ValueError unless ``objects``' count divides a batch of ``count`` elements."""
+    if count % objects.count:
+        raise ValueError(
+            f"objects has {objects.count} variants, which does not divide the batch's "
+            f"{count} elements (element b runs on variant b % {objects.count})"
+        )
+
+
+def object_geom(hand: Hand) -> int:
+    """The object's geom id (its body's only geom); a ValueError otherwise."""
+    if hand.object_body_id is None:
+        raise ValueError("randomized objects need a hand with a free object body")
+    m = hand.mj_model
+    geoms = np.flatnonzero(m.geom_bodyid == hand.object_body_id)
+    if len(geoms) != 1:
+        raise ValueError(
+            f"randomized objects need an object body with one geom; body "
+            f"{mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, hand.object_body_id)!r} has {len(geoms)}"
+        )
+    return int(geoms[0])
+
+
+def edit_spec(spec: mujoco.MjSpec, hand: Hand, variant: Objects) -> mujoco.MjSpec:
+    """Apply one variant (an :class:`Objects` of count 1) to ``spec`` (a copy of the hand's)."""
+    m = hand.mj_model
+    geom_id = object_geom(hand)
+    body_name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, hand.object_body_id)
+    geom_name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, geom_id)
+    body = spec.body(body_name)
+    geom = spec.geom(geom_name) if geom_name else list(body.geoms)[0]
+    scale = float(variant.radius_scale[0])
+    if not scale > 0 or not float(variant.mass_scale[0]) > 0 or not float(variant.friction[0]) > 0:
+        raise ValueError(f"object variant {variant} must have positive scales and friction")
+    geom.size = np.asarray(geom.size) * scale
+    geom.pos = np.asarray(geom.pos) * scale
+    geom.mass = float(m.body_mass[hand.object_body_id]) * float(variant.mass_scale[0])
+    body.explicitinertial = False
+    geom.friction = [float(variant.friction[0]), geom.friction[1], geom.friction[2]]
+    geom.priority = int(np.max(m.geom_priority)) + 1
+    # Scale about the lowest point (in the world's z), so a resting object keeps resting.
+    lowest = _lowest_offset(m, geom_id)
+    pos = np.asarray(body.pos, float).copy()
+    pos[:2] += np.asarray(variant.offset[0], float)
+    pos[2] += (scale - 1.0) * lowest
+    body.pos = pos
+    return spec
+
+
+def object_models(hand: Hand, objects: Objects, spec: mujoco.MjSpec | None = None) -> list:
+    """One compiled ``mujoco.MjModel`` per variant, from ``spec`` (default the hand's)."""
+    base = hand.spec if spec is None else spec
+    if base is None:
+        raise ValueError(
+            "randomized objects are compiled from the hand's MjSpec, and this hand has none "
+            "(made by Hand.from_model without spec=): load it with Hand.load(...)"
+        )
+    return [
+        compile_spec(edit_spec(base.copy(), hand, objects.take(slice(i, i + 1))))
+        for i in range(objects.count)
+    ]
+
+
+def object_sizes(hand: Hand, objects: Objects) -> np.ndarray:
+    """(M, 3) the object geom's size of each variant (MuJoCo's ``geom_size``)."""
+    size = hand.mj_model.geom_size[object_geom(hand)]
+    return np.asarray(objects.radius_scale)[:, None] * size[None, :]
+
+
+class BatchedModel(NamedTuple):
+    """MJX models of ``M`` variants: the fields that differ stacked (M, ...), the rest shared."""
+
+    model: mjx.Model
+    batched: tuple[int, ...]
+    """Indices (in ``jax.tree.leaves(model)``) of the stacked leaves (static)."""
+    qpos0: np.ndarray
+    """(M, nq) each variant's initial configuration."""
+
+
+def batched_model(hand: Hand, objects: Objects) -> BatchedModel:
+    """The variants' MJX models, for a ``vmap`` with :func:`model_axes`."""
+    return _batched_model(hand, tuple(np.asarray(x, np.float64).tobytes() for x in objects))
+
+
+def model_axes(model: mjx.Model, batched: tuple[int, ...]):
+    """``vmap``'s ``in_axes`` for a :class:`BatchedModel`'s model: 0 on stacked leaves."""
+    leaves, treedef = jax.tree.flatten(model)
+    return jax.tree.unflatten(treedef, [0 if i in batched else None for i in range(len(leaves))])
+
+
+@functools.lru_cache(maxsize=8)
+def _batched_model(hand: Hand, key) -> BatchedModel:
+    radius, mass, friction, offset = (np.frombuffer(k, np.float64) for k in key)
+    objects = Objects(radius, mass, friction, offset.reshape(-1, 2))
+    models = object_models(hand, objects)
+    # Concrete arrays even when first called under a trace (the cache outlives it).
+    with jax.ensure_compile_time_eval(), jax.numpy_rank_promotion("allow"):
+        puts = [mjx.put_model(m) for m in models]
+    leaves = [jax.tree.leaves(p) for p in puts]
+    batched, stacked = [], []
+    for i, first in enumerate(leaves[0]):
+        values = [np.asarray(ls[i]) for ls in leaves]
+        if all(v.shape == values[0].shape and np.array_equal(v, values[0]) for v in values[1:]):
+            stacked.append(first)
+        else:
+            batched.append(i)
+            with jax.ensure_compile_time_eval():
+                stacked.append(jnp.stack([ls[i] for ls in leaves]))
+    model = jax.tree.unflatten(jax.tree.structure(puts[0]), stacked)
+    return BatchedModel(model, tuple(batched), np.stack([m.qpos0 for m in models]))
+
+
+def _lowest_offset(m: mujoco.MjModel, geom_id: int) -> float:
+    """How far [m] the geom reaches below its body's origin, in the world's z, at qpos0."""
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    body = int(m.geom_bodyid[geom_id])
+    half = m.geom_aabb[geom_id, 3:]  # the box around the geom, in its frame
+    centre = d.geom_xpos[geom_id] + d.geom_xmat[geom_id].reshape(3, 3) @ m.geom_aabb[geom_id, :3]
+    reach = np.abs(d.geom_xmat[geom_id].reshape(3, 3)) @ half  # half extents in the world
+    return float(d.xpos[body][2] - (centre[2] - reach[2]))

@@ -1,0 +1,320 @@
+"""One search space for every method: gradient descent, random search, CEM and grids.
+
+A :class:`Space` maps unit coordinates ``u`` in ``[0, 1]^D`` to valid plan
+settings ``(durations, accels)`` around a start (a task's timing), smoothly
+and one to one, so that sampling methods and gradient descent search exactly
+the same set:
+
+- ``"full"``: one coordinate per segment duration, ``base * (lo + (hi - lo) u)``
+  with ``duration_range = (lo, hi)``, and one per blend acceleration (via
+  point and coordinate), a factor over the sufficient bound of
+  :func:`lspb_jax.accels_from_params`, log-uniform in ``accel_range``;
+- ``"2d"``: one time scale for every segment and one factor for every blend.
+
+:func:`gradient_descent` runs batched multi-start Adam on ``logit(u)`` (each
+element on its own: per-element clipping and its own step), one jitted
+``value_and_grad`` program for all steps. :func:`random_search`,
+:func:`cross_entropy` and :func:`grid` sample the box. Each method returns the
+best-so-far curve per seed against rollouts; :func:`bootstrap_median` gives the
+median over seeds with a percentile bootstrap interval.
+
+Dimensions: ``S`` seeds (or starts), ``D`` coordinates, ``n`` via points,
+``J`` planned coordinates.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import lspb_jax
+from mjx_hand.tune import clip_per_element
+
+_MARGIN = 0.05  # accels_from_params' default margin: factor = 1 + margin + softplus(theta)
+
+
+class Space(NamedTuple):
+    """Unit coordinates -> plan settings (see the module doc)."""
+
+    points: np.ndarray
+    """(n, J) via points."""
+    durations: np.ndarray
+    """(n-1,) the start's segment durations [s] (scaled by ``duration_range``)."""
+    kind: str
+    """``"full"`` or ``"2d"``."""
+    duration_range: tuple[float, float] = (0.5, 1.5)
+    accel_range: tuple[float, float] = (1.1, 8.0)
+    """Blend acceleration factors over the sufficient bound, low and high."""
+
+    @property
+    def dims(self) -> int:
+        if self.kind == "2d":
+            return 2
+        return len(self.durations) + self.points.size
+
+    def decode(self, u):
+        """(..., D) unit coordinates -> (durations (..., n-1), accels (..., n, J))."""
+        u = jnp.asarray(u)
+        n, J = self.points.shape
+        low, high = self.duration_range
+        if self.kind == "2d":
+            time_u = jnp.broadcast_to(u[..., :1], (*u.shape[:-1], n - 1))
+            accel_u = jnp.broadcast_to(u[..., 1:2, None], (*u.shape[:-1], n, J))
+        elif self.kind == "full":
+            time_u = u[..., : n - 1]
+            accel_u = u[..., n - 1 :].reshape(*u.shape[:-1], n, J)
+        else:
+            raise ValueError(f"kind = {self.kind!r} must be 'full' or '2d'")
+        base = jnp.broadcast_to(jnp.asarray(self.durations, u.dtype), time_u.shape)
+        durations = base * (low + (high - low) * time_u)
+        f_low, f_high = np.log(self.accel_range[0]), np.log(self.accel_range[1])
+        factor = jnp.exp(f_low + (f_high - f_low) * accel_u)
+        theta = _inverse_softplus(factor - 1.0 - _MARGIN)
+        points = jnp.broadcast_to(jnp.asarray(self.points), (*u.shape[:-1], n, J))
+        return durations, lspb_jax.accels_from_params(points, durations, theta, margin=_MARGIN)
+
+    def encode_start(self) -> np.ndarray:
+        """(D,) the coordinates of the start's durations with every blend factor at the
+        geometric middle of ``accel_range``."""
+        low, high = self.duration_range
+        time_u = (1.0 - low) / (high - low)
+        if self.kind == "2d":
+            return np.array([time_u, 0.5])
+        return np.concatenate(
+            [np.full(len(self.durations), time_u), np.full(self.points.size, 0.5)]
+        )
+
+    def check(self) -> None:
+        low, high = self.duration_range
+        if not 0 < low <= 1 <= high:
+            raise ValueError(
+                f"duration_range = {self.duration_range} must satisfy 0 < low <= 1 <= high"
+            )
+        a_low, a_high = self.accel_range
+        if not 1.0 + _MARGIN < a_low < a_high:
+            raise ValueError(
+                f"accel_range = {self.accel_range} must satisfy {1 + _MARGIN} < low < high"
+            )
+
+
+def _inverse_softplus(y):
+    return y + jnp.log(-jnp.expm1(-y))  # log(exp(y) - 1), stable for large y
+
+
+class SearchResult(NamedTuple):
+    """Best-so-far per seed against evaluations."""
+
+    best: np.ndarray
+    """(S, E) best total cost after each evaluation (of one setting)."""
+    best_u: np.ndarray
+    """(S, D) the best setting found, per seed."""
+    seconds: np.ndarray
+    """(E,) wall time [s] after each evaluation (compile excluded)."""
+    rollouts_per_evaluation: float
+    """Forward-rollout equivalents one evaluation of one setting costs."""
+    extra: dict | None = None
+    """Method-specific logs (gradient: compile seconds, probe cosines, zeroed gradients)."""
+
+
+def _best_so_far(values: np.ndarray) -> np.ndarray:
+    return np.minimum.accumulate(np.where(np.isfinite(values), values, np.inf), axis=-1)
+
+
+def random_search(evaluate, space: Space, seeds: int, budget: int, *, batch: int = 16, seed=0):
+    """Uniform samples of the box; ``budget`` evaluations per seed, in rounds of ``batch``."""
+    import time
+
+    rng = np.random.default_rng([seed, 7])
+    values, points, seconds = [], [], []
+    clock = time.perf_counter()
+    for begin in range(0, budget, batch):
+        size = min(batch, budget - begin)
+        u = rng.uniform(size=(seeds, size, space.dims))
+        values.append(evaluate(u.reshape(-1, space.dims)).reshape(seeds, size))
+        points.append(u)
+        seconds += [time.perf_counter() - clock] * size
+    values, points = np.concatenate(values, 1), np.concatenate(points, 1)
+    best = np.nanargmin(np.where(np.isfinite(values), values, np.nan), axis=1)
+    return SearchResult(
+        _best_so_far(values), points[np.arange(seeds), best], np.asarray(seconds), 1.0
+    )
+
+
+def grid(evaluate, space: Space, budget: int):
+    """A k x k grid (``k = floor(sqrt(budget))``) of the 2-D box, in one batch."""
+    import time
+
+    if space.dims != 2:
+        raise ValueError(f"grid needs a 2-D space; this one has {space.dims} dimensions")
+    k = int(np.floor(np.sqrt(budget)))
+    axis = (np.arange(k) + 0.5) / k
+    u = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
+    clock = time.perf_counter()
+    values = evaluate(u)
+    elapsed = time.perf_counter() - clock
+    return SearchResult(
+        _best_so_far(values[None]), u[np.nanargmin(values)][None], np.full(len(u), elapsed), 1.0
+    )
+
+
+def cross_entropy(
+    evaluate, space: Space, seeds: int, budget: int, *, population: int = 16, elite: float = 0.25,
+    start=None, spread: float = 1.5, seed: int = 0,
+):  # fmt: skip
+    """CEM on ``logit(u)``: a diagonal Gaussian per seed, refitted to its best ``elite`` fraction
+    of each generation of ``population`` samples, ``budget // population`` generations."""
+    import time
+
+    rng = np.random.default_rng([seed, 11])
+    D = space.dims
+    mean = np.broadcast_to(
+        _logit(space.encode_start() if start is None else start), (seeds, D)
+    ).copy()
+    std = np.full((seeds, D), spread)
+    keep = max(2, int(round(elite * population)))
+    values, points, seconds = [], [], []
+    clock = time.perf_counter()
+    for _ in range(budget // population):
+        z = mean[:, None] + std[:, None] * rng.standard_normal((seeds, population, D))
+        u = _sigmoid(z)
+        v = evaluate(u.reshape(-1, D)).reshape(seeds, population)
+        order = np.argsort(np.where(np.isfinite(v), v, np.inf), axis=1)[:, :keep]
+        chosen = np.take_along_axis(z, order[..., None], axis=1)
+        mean, std = chosen.mean(1), chosen.std(1) + 1e-3
+        values.append(v)
+        points.append(u)
+        seconds += [time.perf_counter() - clock] * population
+    values, points = np.concatenate(values, 1), np.concatenate(points, 1)
+    best = np.argmin(np.where(np.isfinite(values), values, np.inf), axis=1)
+    return SearchResult(
+        _best_so_far(values), points[np.arange(seeds), best], np.asarray(seconds), 1.0
+    )
+
+
+def gradient_descent(
+    loss, space: Space, starts: np.ndarray, steps: int, *, learning_rate: float = 0.3,
+    clip_norm: float = 1.0, rollouts_per_step: float | None = 1.0, directions: int = 0,
+    forward=None, probe_every: int = 4, seed: int = 0, forward_seconds: float | None = None,
+    budget: float | None = None,
+):  # fmt: skip
+    """Batched multi-start Adam on ``z = logit(u)``, from ``starts (S, D)`` unit coordinates.
+
+    ``loss(durations, accels) -> (S,) totals`` is differentiated (one jitted
+    ``value_and_grad`` over the batch: each element's gradient is its own, and
+    :func:`mjx_hand.tune.clip_per_element` clips each on its own). The
+    learning rate follows a cosine decay to 10% over ``steps``.
+    ``rollouts_per_step``: forward evaluations one element's step costs; None:
+    measured, the median step time over ``forward_seconds`` (the time of a
+    forward pass of the batch on the same device), and then the run stops
+    before ``steps`` once ``budget`` forward evaluations per element are spent.
+
+    With ``directions`` > 0 and ``forward(u (N, D)) -> (N,)`` (a forward-only
+    evaluation), every ``probe_every`` steps it compares the autodiff
+    directional derivatives along that many random unit directions with
+    central differences at the step's scale (the learning rate) and logs their
+    cosine (``extra["cosine"]``, per element; not counted in the budget).
+    """
+    import time
+
+    S, D = starts.shape
+    schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.1)
+    optimizer = optax.chain(clip_per_element(clip_norm), optax.adam(schedule))
+
+    def objective(z):
+        return loss(*space.decode(jax.nn.sigmoid(z)))
+
+    def total(z):
+        values = objective(z)
+        return jnp.sum(values), values
+
+    @jax.jit
+    def step(z, state):
+        (_, values), grad = jax.value_and_grad(total, has_aux=True)(z)
+        bad = ~jnp.isfinite(grad)
+        grad = jnp.where(bad, 0.0, grad)
+        updates, state = optimizer.update(grad, state, z)
+        return optax.apply_updates(z, updates), state, values, grad, jnp.sum(bad, axis=-1)
+
+    z = jnp.asarray(_logit(starts), jnp.float32)
+    state = optimizer.init(z)
+    compile_clock = time.perf_counter()
+    step = step.lower(z, state).compile()
+    compile_seconds = time.perf_counter() - compile_clock
+    rng = np.random.default_rng([seed, 13])
+    values, points, seconds, cosines, zeroed = [], [], [], [], []
+    clock = time.perf_counter()
+    ratio = rollouts_per_step
+    for k in range(steps):
+        before = np.asarray(z)
+        begin = time.perf_counter()
+        z, state, v, g, bad = step(z, state)
+        v, g = np.asarray(v), np.asarray(g)
+        values.append(v)
+        points.append(_sigmoid(before))
+        zeroed.append(np.asarray(bad))
+        seconds.append(time.perf_counter() - clock)
+        if rollouts_per_step is None:
+            durations = np.diff(np.concatenate([[0.0], seconds]))
+            durations[0] = time.perf_counter() - begin if k == 0 else durations[0]
+            ratio = float(np.median(durations)) / float(forward_seconds)
+            if budget is not None and (k + 1) * ratio >= budget:
+                break
+        if directions and forward is not None and k % probe_every == 0:
+            probe = time.perf_counter()
+            cosines.append(_probe(forward, before, g, directions, float(schedule(k)), rng))
+            clock += time.perf_counter() - probe  # diagnostics are not the method's time
+    values = np.stack(values, 1)  # (S, steps)
+    points = np.stack(points, 1)
+    best = np.argmin(np.where(np.isfinite(values), values, np.inf), axis=1)
+    return SearchResult(
+        _best_so_far(values),
+        points[np.arange(S), best],
+        np.asarray(seconds),
+        float(ratio),
+        {
+            "compile_seconds": compile_seconds,
+            "cosine": np.asarray(cosines),
+            "zeroed": np.stack(zeroed, 1),
+        },
+    )
+
+
+def _probe(forward, z, grad, directions, scale, rng) -> np.ndarray:
+    """(S,) cosine between autodiff and central-difference directional derivatives of each
+    element along ``directions`` random unit directions, at step ``scale`` in z."""
+    S, D = z.shape
+    v = rng.standard_normal((S, directions, D))
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    plus = forward(_sigmoid(z[:, None] + scale * v).reshape(-1, D)).reshape(S, directions)
+    minus = forward(_sigmoid(z[:, None] - scale * v).reshape(-1, D)).reshape(S, directions)
+    estimate = (plus - minus) / (2 * scale)
+    autodiff = np.einsum("sd,skd->sk", grad, v)
+    norms = np.linalg.norm(estimate, axis=-1) * np.linalg.norm(autodiff, axis=-1)
+    return np.where(norms > 0, np.sum(estimate * autodiff, -1) / np.maximum(norms, 1e-30), np.nan)
+
+
+def bootstrap_median(samples: np.ndarray, *, resamples: int = 2000, level: float = 0.95, seed=0):
+    """Median over axis 0 (seeds) and its percentile bootstrap interval: (median, low, high)."""
+    samples = np.asarray(samples, float)
+    rng = np.random.default_rng(seed)
+    index = rng.integers(0, samples.shape[0], (resamples, samples.shape[0]))
+    medians = np.median(samples[index], axis=1)
+    tail = 100 * (1 - level) / 2
+    return (
+        np.median(samples, axis=0),
+        np.percentile(medians, tail, axis=0),
+        np.percentile(medians, 100 - tail, axis=0),
+    )
+
+
+def _logit(u):
+    u = np.clip(np.asarray(u, float), 1e-6, 1 - 1e-6)
+    return np.log(u) - np.log1p(-u)
+
+
+def _sigmoid(z):
+    return 1.0 / (1.0 + np.exp(-np.asarray(z, float)))

@@ -1,0 +1,374 @@
+"""The pick-and-lift task: randomized objects, the planned lift, the smooth cost terms, the search.
+
+References: MuJoCo's own compiler on hand-edited MJCF for the object variants,
+the float64 NumPy LSPB (tests/reference.py) for the planned lift, NumPy
+signed distances, and float64 central differences for the new cost terms.
+"""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import lspb_jax
+import mjx_hand
+from mjx_hand import cost as cost_module
+from mjx_hand import search
+from mjx_hand.objects import batched_model, object_geom, object_models, sample_objects
+from mjx_hand.rollout import Rollout
+from tests import reference
+from tests.conftest import x64_enabled
+
+SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
+BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
+CYLINDER = int(mujoco.mjtGeom.mjGEOM_CYLINDER)
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return mjx_hand.Hand.load()
+
+
+# ---------------------------------------------------------------- objects
+
+
+@settings(max_examples=20, deadline=None)
+@given(count=st.integers(1, 64), seed=st.integers(0, 2**31 - 1))
+def test_objects_are_seeded_in_range_and_held_out_apart(count, seed):
+    a, b = sample_objects(count, seed), sample_objects(count, seed)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    held = mjx_hand.held_out_objects(count, seed)
+    assert not np.any(np.isin(held.radius_scale, a.radius_scale))
+    other = sample_objects(count, seed + 1)
+    assert not np.array_equal(other.radius_scale, a.radius_scale)
+    for objects in (a, held):
+        assert np.all((objects.radius_scale >= 0.8) & (objects.radius_scale <= 1.2))
+        assert np.all((objects.mass_scale >= 0.5) & (objects.mass_scale <= 2.0))
+        assert np.all((objects.friction >= 0.4) & (objects.friction <= 1.0))
+        assert np.all(np.abs(objects.offset) <= 0.01) and objects.offset.shape == (count, 2)
+
+
+def test_objects_spread_over_their_ranges():
+    objects = sample_objects(4000, 3)
+    # Mass is log-uniform: its log's mean is the middle of the log range.
+    assert np.mean(np.log(objects.mass_scale)) == pytest.approx(0.0, abs=0.03)
+    assert np.mean(objects.radius_scale) == pytest.approx(1.0, abs=0.01)
+    assert np.mean(objects.friction) == pytest.approx(0.7, abs=0.01)
+    assert np.quantile(objects.offset, 0.05) < -0.008 and np.quantile(objects.offset, 0.95) > 0.008
+
+
+def test_sample_objects_rejects_bad_ranges():
+    with pytest.raises(ValueError, match=r"count = 0"):
+        sample_objects(0)
+    with pytest.raises(ValueError, match=r"friction = \(0.9, 0.4\)"):
+        sample_objects(3, friction=(0.9, 0.4))
+
+
+def test_object_models_match_hand_edited_mjcf(hand):
+    """Each variant's compiled model against MuJoCo compiling the MJCF edited by hand."""
+    objects = sample_objects(3, 5)
+    models = object_models(hand, objects)
+    with open(mjx_hand.DEFAULT_MODEL) as f:
+        xml = f.read()
+    body = '<body name="object" pos="0 0 0.03">'
+    geom = '<geom name="object_geom" type="sphere" size="0.03" mass="0.1"'
+    assert body in xml and geom in xml
+    g = object_geom(hand)
+    for i, m in enumerate(models):
+        r = float(0.03 * objects.radius_scale[i])
+        x, y = (float(v) for v in objects.offset[i])
+        edited = xml.replace(body, f'<body name="object" pos="{x!r} {y!r} {r!r}">').replace(
+            geom,
+            f'<geom name="object_geom" type="sphere" size="{r!r}" mass="{float(0.1 * objects.mass_scale[i])!r}" '
+            f'friction="{float(objects.friction[i])!r} 0.005 0.0001" priority="1"',
+        )
+        expected = mujoco.MjModel.from_xml_string(edited)
+        for name in ("geom_size", "geom_friction", "geom_priority", "body_mass", "body_inertia",
+                     "qpos0", "body_invweight0", "dof_invweight0", "geom_rbound"):  # fmt: skip
+            np.testing.assert_allclose(getattr(m, name), getattr(expected, name), rtol=1e-9,
+                                       atol=1e-12, err_msg=name)  # fmt: skip
+        # It rests on the table: its lowest point at z = 0.
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        assert d.geom_xpos[g][2] - m.geom_size[g][0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_batched_model_stacks_only_what_differs(hand):
+    """Stacked leaves hold each variant's own MJX model; shared leaves are every variant's."""
+    from mjx_hand.model import mjx
+
+    objects = sample_objects(3, 1)
+    variants = batched_model(hand, objects)
+    leaves = jax.tree.leaves(variants.model)
+    with jax.numpy_rank_promotion("allow"):
+        each = [jax.tree.leaves(mjx.put_model(m)) for m in object_models(hand, objects)]
+    assert variants.batched  # sizes, masses, friction, qpos0 differ
+    for i, leaf in enumerate(leaves):
+        for m in range(3):
+            expected = np.asarray(each[m][i])
+            got = np.asarray(leaf)[m] if i in variants.batched else np.asarray(leaf)
+            np.testing.assert_array_equal(got, expected, err_msg=f"leaf {i}, variant {m}")
+    np.testing.assert_allclose(variants.qpos0[:, hand.object_qpos_address + 2],
+                               0.03 * objects.radius_scale, rtol=1e-12)  # fmt: skip
+
+
+# ---------------------------------------------------------------- planned lift (C MuJoCo)
+
+
+def test_planned_lift_moves_the_palm_as_planned_and_objects_by_variant(hand):
+    """The palm follows the plan's last coordinate (float64 NumPy LSPB), and element b
+    starts on variant b % M (its own object position)."""
+    task = mjx_hand.pick_task(hand, durations=(0.1, 0.1, 0.15), lift_height=0.03)
+    objects = sample_objects(2, 4)
+    B = 4
+    planned = lspb_jax.plan(
+        np.repeat(task.points[None], B, 0), np.repeat(task.durations[None], B, 0),
+        np.repeat(task.accels[None], B, 0),
+    )  # fmt: skip
+    out = mjx_hand.cpu_rollout(
+        hand, planned, horizon=0.4, stride=2, planned_lift=True, objects=objects
+    )
+    ref, ref_points = reference.plan(task.points, task.durations, task.accels)
+    ticks = (np.arange(len(out.time)) + 1) * 2 - 1  # each frame's last tick; its start time:
+    q = reference.evaluate(ref, ref_points, ticks * 0.01)[0]  # (K, J + 1)
+    rise = out.palm_pos[..., 2] - hand.mj_model.body_pos[hand.palm_body_id][2]
+    for b in range(B):
+        np.testing.assert_allclose(rise[b], q[:, -1], atol=1e-6)
+        np.testing.assert_allclose(out.q_ref[b], q[:, :-1], atol=1e-5)
+    m0 = object_models(hand, objects)[0]
+    address = hand.object_qpos_address
+    first = out.object_pos[:, 0]
+    np.testing.assert_allclose(first[0], first[2], atol=1e-9)  # same variant, same start
+    assert np.linalg.norm(first[0, :2] - first[1, :2]) > 1e-3  # the other variant is elsewhere
+    assert np.linalg.norm(first[0, :2] - m0.qpos0[address : address + 2]) < 2e-3
+    with pytest.raises(ValueError, match=r"3 variants, which does not divide the batch's 4"):
+        mjx_hand.cpu_rollout(
+            hand, planned, horizon=0.4, planned_lift=True, objects=sample_objects(3)
+        )
+    with pytest.raises(ValueError, match=r"drives 13 joints .*: expected 12"):
+        mjx_hand.cpu_rollout(hand, planned, horizon=0.4)  # without planned_lift
+
+
+def test_objective_over_objects_is_the_mean_over_single_objects(hand):
+    task = mjx_hand.pick_task(hand, durations=(0.1, 0.1, 0.15), lift_height=0.03)
+    objects = sample_objects(3, 2)
+    objective = mjx_hand.Objective.create(
+        hand, task, planned_lift=True, objects=objects, smooth=True, weights={"reach": 1e4},
+        backend="mujoco", hold=0.05,
+    )  # fmt: skip
+    durations = np.stack([task.durations, task.durations * 1.2])
+    accels = np.stack([task.accels, task.accels * 1.5])
+    both = objective(durations, accels)
+    single = [objective.with_objects(objects.take([m]))(durations, accels) for m in range(3)]
+    np.testing.assert_allclose(
+        both.cost.total, np.mean([s.cost.total for s in single], 0), rtol=1e-5
+    )
+    for name in mjx_hand.TERMS:
+        np.testing.assert_allclose(
+            both.cost.terms[name], np.mean([s.cost.terms[name] for s in single], 0), rtol=1e-5,
+            atol=1e-12, err_msg=name,
+        )  # fmt: skip
+    np.testing.assert_allclose(both.success, np.mean([s.success for s in single], 0))
+    assert set(np.round(np.asarray(both.success) * 3, 6)) <= {0.0, 1.0, 2.0, 3.0}
+    assert (
+        objective.fingerprint()["objects"]
+        != objective.with_objects(objects.take([0])).fingerprint()["objects"]
+    )
+
+
+# ---------------------------------------------------------------- smooth cost terms
+
+
+def _numpy_sdf(p, size, shape):
+    if shape == SPHERE:
+        return np.linalg.norm(p, axis=-1) - size[..., 0]
+    if shape == BOX:
+        q = np.abs(p) - size
+    else:
+        q = np.stack(
+            [np.linalg.norm(p[..., :2], axis=-1) - size[..., 0], np.abs(p[..., 2]) - size[..., 1]],
+            -1,
+        )
+    inside = np.all(q <= 0, -1)
+    return np.where(inside, q.max(-1), np.linalg.norm(np.maximum(q, 0), axis=-1))
+
+
+@pytest.mark.parametrize("shape", [SPHERE, BOX, CYLINDER])
+def test_signed_distance_matches_numpy(shape):
+    rng = np.random.default_rng(shape)
+    p = rng.uniform(-0.06, 0.06, (500, 3))
+    size = rng.uniform(0.01, 0.04, (500, 3))
+    with x64_enabled():
+        got = np.asarray(cost_module.signed_distance(jnp.asarray(p), jnp.asarray(size), shape))
+    np.testing.assert_allclose(got, _numpy_sdf(p, size, shape), atol=1e-9)
+
+
+def _synthetic(rng, B=3, K=40, F=3, J=2):
+    """A smooth synthetic rollout (frames every 0.02 s) and its plan."""
+    t = (np.arange(K) + 1) * 0.02
+    wave = np.sin(np.outer(rng.uniform(1, 3, 7), t))  # smooth in time
+
+    def field(*shape):  # noqa: E306
+        return 0.01 * np.einsum("wk,bw...->bk...", wave, rng.standard_normal((B, 7, *shape)))
+
+    tips = 0.04 * rng.standard_normal((1, 1, F, 3)) + field(F, 3)
+    quat = np.concatenate([np.ones((B, K, 1)), field(3)], -1)
+    quat /= np.linalg.norm(quat, axis=-1, keepdims=True)
+    out = Rollout(
+        time=t, q=field(J), qd=field(J), q_ref=field(J), fingertips=tips, object_pos=field(3),
+        object_quat=quat, palm_pos=field(3), contact_force=2 + 50 * field(F),
+        tracking_error=np.abs(field()), effort=np.abs(field()), diverged=np.zeros(B, bool),
+    )  # fmt: skip
+    return out
+
+
+@pytest.mark.parametrize("shape", [SPHERE, BOX])
+def test_smooth_terms_gradients_match_float64_central_differences(shape):
+    """d total / d (arrival time, fingertips, object position) against central differences."""
+    rng = np.random.default_rng(7)
+    with x64_enabled():
+        out = jax.tree.map(jnp.asarray, _synthetic(rng))
+        B = out.q.shape[0]
+        points = jnp.asarray(rng.uniform(-1, 1, (B, 3, 2)))
+        durations = jnp.asarray(rng.uniform(0.2, 0.3, (B, 2)))
+        planned = lspb_jax.plan(points, durations, 4 * lspb_jax.accel_bounds(points, durations) + 1)
+        targets = jnp.asarray(rng.uniform(-0.03, 0.03, (B, 3, 3)))
+        size = jnp.asarray(rng.uniform(0.01, 0.03, (B, 3)))
+        weights = dict(mjx_hand.DEFAULT_WEIGHTS, reach=1e4)
+
+        def total(arrival, tips, obj):
+            result = out._replace(fingertips=tips, object_pos=obj)
+            return jnp.sum(cost_module.grasp_cost(
+                planned, result, targets, weights=weights, arrival_time=arrival, smooth=True,
+                object_shape=shape, object_size=size,
+            ).total)  # fmt: skip
+
+        args = (jnp.asarray(rng.uniform(0.2, 0.6, B)), out.fingertips, out.object_pos)
+        grads = jax.grad(total, argnums=(0, 1, 2))(*args)
+        for which, grad in enumerate(grads):
+            grad = np.asarray(grad)
+            assert np.all(np.isfinite(grad)) and np.any(grad != 0), which
+            direction = rng.standard_normal(grad.shape)
+            direction /= np.linalg.norm(direction)
+            h = 1e-6
+            shifted = [list(args), list(args)]
+            shifted[0][which] = args[which] + h * direction
+            shifted[1][which] = args[which] - h * direction
+            fd = (float(total(*shifted[0])) - float(total(*shifted[1]))) / (2 * h)
+            assert np.sum(grad * direction) == pytest.approx(fd, rel=1e-5, abs=1e-9), which
+
+
+def test_reach_and_hold_have_a_gradient_where_the_old_terms_have_none():
+    """Far from the object, the contact term's gradient w.r.t. the fingertips is zero and the
+    reach term's is not; below the hold tolerance the dead-zone hold has none, the smooth one has."""
+    rng = np.random.default_rng(3)
+    with x64_enabled():
+        out = jax.tree.map(jnp.asarray, _synthetic(rng, B=1))
+        out = out._replace(contact_force=jnp.zeros_like(out.contact_force))
+        points = jnp.zeros((1, 3, 2)) + jnp.asarray([[[0.0], [0.5], [1.0]]])
+        durations = jnp.full((1, 2), 0.3)
+        planned = lspb_jax.plan(points, durations, 4 * lspb_jax.accel_bounds(points, durations) + 1)
+        far = out.fingertips + 0.2  # 20 cm from an object 2 cm wide
+        targets = jnp.zeros((1, 3, 3))
+
+        def term(name, tips, palm, smooth):
+            result = out._replace(fingertips=tips, palm_pos=palm)
+            return cost_module.grasp_cost(
+                planned, result, targets, smooth=smooth, object_shape=SPHERE,
+                object_size=jnp.full((1, 3), 0.02),
+            ).terms[name][0]  # fmt: skip
+
+        g_contact = jax.grad(lambda x: term("contact", x, out.palm_pos, True))(far)
+        g_reach = jax.grad(lambda x: term("reach", x, out.palm_pos, True))(far)
+        assert np.all(np.asarray(g_contact) == 0)
+        assert np.linalg.norm(np.asarray(g_reach)) > 1e-3
+        # The palm follows the object to within 1 mm: inside the 5 mm dead zone.
+        palm = out.object_pos + 0.001 * jnp.sin(jnp.arange(out.object_pos.shape[1]))[None, :, None]
+        g_dead = jax.grad(lambda p: term("hold", out.fingertips, p, False))(palm)
+        g_smooth = jax.grad(lambda p: term("hold", out.fingertips, p, True))(palm)
+        assert np.all(np.asarray(g_dead) == 0)
+        assert np.linalg.norm(np.asarray(g_smooth)) > 0
+
+
+# ---------------------------------------------------------------- the search space and methods
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), kind=st.sampled_from(["full", "2d"]))
+def test_space_decodes_every_point_of_the_box_to_a_feasible_plan(hand, seed, kind):
+    task = mjx_hand.pick_task(hand)
+    space = search.Space(task.points, task.durations, kind)
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(size=(16, space.dims))
+    u[0], u[1] = 0.0, 1.0  # the box's corners
+    durations, accels = space.decode(u)
+    planned = lspb_jax.plan(np.broadcast_to(task.points, accels.shape), durations, accels)
+    assert bool(jnp.all(planned.feasible))
+    low, high = space.duration_range
+    assert np.all(np.asarray(durations) >= task.durations * low * (1 - 1e-6))
+    assert np.all(np.asarray(durations) <= task.durations * high * (1 + 1e-6))
+
+
+def test_2d_space_is_the_full_space_with_tied_coordinates(hand):
+    task = mjx_hand.pick_task(hand)
+    two, full = (search.Space(task.points, task.durations, k) for k in ("2d", "full"))
+    u = np.array([[0.3, 0.8]])
+    tied = np.concatenate([np.full((1, 3), 0.3), np.full((1, full.dims - 3), 0.8)], 1)
+    for a, b in zip(two.decode(u), full.decode(tied), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6)
+
+
+def _quadratic(u):
+    return np.sum(np.square(np.asarray(u) - 0.3), axis=-1)
+
+
+def test_sampling_methods_are_seeded_and_cem_beats_random_on_a_bowl():
+    space = search.Space(
+        np.zeros((3, 2)) + np.array([[0.0], [1.0], [2.0]]), np.array([0.5, 0.5]), "full"
+    )
+    a = search.random_search(_quadratic, space, 5, 256, seed=1)
+    b = search.random_search(_quadratic, space, 5, 256, seed=1)
+    np.testing.assert_array_equal(a.best, b.best)
+    assert np.all(np.diff(a.best, axis=1) <= 0)
+    cem = search.cross_entropy(_quadratic, space, 5, 256, population=16, seed=1)
+    assert np.median(cem.best[:, -1]) < 0.5 * np.median(a.best[:, -1])
+    np.testing.assert_allclose(_quadratic(cem.best_u), cem.best[:, -1])
+
+
+def test_gradient_descent_converges_each_start_on_its_own():
+    """Adam on logit(u) of a bowl whose minimum is inside the box, per start; one start's huge
+    gradient (a steep bowl) does not slow the others (per-element clipping)."""
+    space = search.Space(
+        np.zeros((3, 1)) + np.array([[0.0], [1.0], [2.0]]), np.array([0.5, 0.5]), "full"
+    )
+    scale = jnp.asarray([1.0, 1.0, 1e6])
+
+    def loss(durations, accels):
+        del accels
+        return scale * jnp.sum(jnp.square(durations - 0.4), axis=-1)
+
+    starts = np.array(
+        [[0.9, 0.9, 0.5, 0.5, 0.5], [0.1, 0.2, 0.5, 0.5, 0.5], [0.9, 0.9, 0.5, 0.5, 0.5]]
+    )
+    result = search.gradient_descent(loss, space, starts, 100, learning_rate=0.2)
+    start_values = np.asarray(loss(*space.decode(starts)))
+    assert np.all(result.best[:, -1] < 1e-3 * start_values)
+    # Elements 0 and 2 start alike; clipping each on its own lets both converge alike.
+    durations = np.asarray(space.decode(result.best_u)[0])
+    np.testing.assert_allclose(durations, 0.4, atol=1e-2)
+    assert result.extra["zeroed"].sum() == 0
+
+
+def test_bootstrap_median_known_answers():
+    constant = np.full((10, 3), 2.0)
+    median, low, high = search.bootstrap_median(constant)
+    np.testing.assert_array_equal(median, 2.0)
+    np.testing.assert_array_equal(low, 2.0)
+    np.testing.assert_array_equal(high, 2.0)
+    samples = np.random.default_rng(0).normal(size=(200, 1))
+    median, low, high = search.bootstrap_median(samples)
+    assert low[0] < median[0] < high[0] and high[0] - low[0] < 0.5 and abs(median[0]) < 0.2
