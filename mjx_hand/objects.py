@@ -58,10 +58,6 @@ class Objects(NamedTuple):
         """The variants at ``index`` (an int array or slice)."""
         return Objects(*(np.asarray(x)[index] for x in self))
 
-    def tile(self, repeats: int) -> Objects:
-        """The set ``repeats`` times over, [o0, o1, ..., o0, o1, ...] (element ``b`` is ``b % M``)."""
-        return Objects(*(np.concatenate([np.asarray(x)] * repeats) for x in self))
-
     def digest(self) -> list:
         """A JSON-able record of the variants (for fingerprints)."""
         return [np.asarray(x, np.float64).round(12).tolist() for x in self]

@@ -97,6 +97,14 @@ def test_object_models_match_hand_edited_mjcf(hand):
         assert d.geom_xpos[g][2] - m.geom_size[g][0] == pytest.approx(0.0, abs=1e-12)
 
 
+def test_nominal_variant_is_the_hand_itself(hand):
+    """Scale 1, mass 1, the model's own friction, no offset: the compiled physics are the hand's."""
+    m = object_models(hand, mjx_hand.nominal_objects(friction=1.0))[0]
+    for name in ("geom_size", "geom_friction", "body_mass", "body_inertia", "qpos0", "body_pos"):
+        np.testing.assert_allclose(getattr(m, name), getattr(hand.mj_model, name), rtol=1e-12,
+                                   atol=1e-15, err_msg=name)  # fmt: skip
+
+
 def test_batched_model_stacks_only_what_differs(hand):
     """Stacked leaves hold each variant's own MJX model; shared leaves are every variant's."""
     from mjx_hand.model import mjx
