@@ -178,12 +178,11 @@ def run(args, folder):
 
 def best_known(forward, space, settings, args) -> dict:
     """The best cost found by a Sobol sweep of ``settings`` points and a CEM run as long."""
-    from scipy.stats import qmc
-
     from mjx_hand import search
+    from mjx_hand.sweep import sample_unit
 
     begin = time.perf_counter()
-    u = qmc.Sobol(space.dims, scramble=True, seed=args.seed + 101).random(settings)
+    u = sample_unit("sobol", settings, space.dims, seed=args.seed + 101)
     values = np.concatenate([forward(chunk) for chunk in np.array_split(u, max(1, settings // 32))])
     cem = search.cross_entropy(
         forward, space, 1, settings, population=max(8, settings // 16), seed=args.seed + 202,

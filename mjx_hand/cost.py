@@ -45,6 +45,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 from jax.typing import ArrayLike
 
 import lspb_jax
@@ -61,6 +62,14 @@ DEFAULT_WEIGHTS = {
     "duration": 0.1,
     "reach": 0.0,
 }
+
+
+SDF_SHAPES = (
+    int(mujoco.mjtGeom.mjGEOM_SPHERE),
+    int(mujoco.mjtGeom.mjGEOM_BOX),
+    int(mujoco.mjtGeom.mjGEOM_CYLINDER),
+)
+"""Object geoms the ``reach`` term has a signed distance for."""
 
 
 class Cost(NamedTuple):
@@ -201,7 +210,6 @@ def signed_distance(point: jax.Array, size: jax.Array, shape: int) -> jax.Array:
     """(...) signed distance [m] from ``point (..., 3)`` (in the geom's frame) to the
     surface of a geom of ``mjtGeom`` ``shape`` (sphere, box or cylinder along z) with
     ``geom_size`` ``size (..., 3)``: negative inside."""
-    import mujoco
 
     def norm(x):  # |x| with a finite gradient at 0
         return jnp.sqrt(jnp.sum(jnp.square(x), axis=-1) + 1e-18)

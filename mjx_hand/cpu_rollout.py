@@ -441,9 +441,7 @@ def _recorder(hand: Hand) -> _Recorder:
 @functools.lru_cache(maxsize=8)
 def _variant_models(hand: Hand, key) -> tuple:
     """The recording model of each object variant (``key``: the variants' arrays as bytes)."""
-    radius, mass, friction, offset = (np.frombuffer(k, np.float64) for k in key)
-    objects = Objects(radius, mass, friction, offset.reshape(-1, 2))
-    return tuple(object_models(hand, objects, spec=_recorder(hand).spec))
+    return tuple(object_models(hand, Objects.from_key(key), spec=_recorder(hand).spec))
 
 
 def variant_models(hand: Hand, objects: Objects | None, count: int) -> list:
@@ -451,5 +449,5 @@ def variant_models(hand: Hand, objects: Objects | None, count: int) -> list:
     if objects is None:
         return [_recorder(hand).model] * count
     check_variants(objects, count)
-    models = _variant_models(hand, tuple(np.asarray(x, np.float64).tobytes() for x in objects))
+    models = _variant_models(hand, objects.key())
     return list(models) * (count // objects.count)

@@ -46,7 +46,7 @@ import numpy as np
 import lspb_jax
 from mjx_hand.backend import resolve_backend
 from mjx_hand.control import make_config, tick_times
-from mjx_hand.cost import DEFAULT_WEIGHTS, TERMS, Cost, grasp_cost
+from mjx_hand.cost import DEFAULT_WEIGHTS, SDF_SHAPES, TERMS, Cost, grasp_cost
 from mjx_hand.cpu_rollout import cpu_rollout, cpu_values_per_step
 from mjx_hand.model import Hand, mjx
 from mjx_hand.objects import Objects, object_geom, object_sizes
@@ -302,26 +302,26 @@ class Objective:
             return jnp.sum(planned.durations[..., :-1], axis=-1)
         return planned.duration
 
-    def _object_geometry(self) -> dict:
-        """``object_shape`` and ``object_size`` (M or 1, 3) for the cost's reach term."""
-        from mjx_hand.cost import signed_distance
-
-        if self.hand.object_body_id is None:
+    def _object_geometry(self, batch: tuple) -> dict:
+        """``object_shape`` and ``object_size (*batch, 3)`` for the cost's reach term; empty when
+        the term is off (weight 0) or the object is not a sphere, box or cylinder."""
+        if not self.weights["reach"] or self.hand.object_body_id is None:
             return {}
-        try:
-            geom = object_geom(self.hand)
-        except ValueError:
-            return {}
+        geom = object_geom(self.hand)
         shape = int(self.hand.mj_model.geom_type[geom])
-        try:
-            signed_distance(jnp.zeros(3), jnp.ones(3), shape)
-        except ValueError:
-            return {}
+        if shape not in SDF_SHAPES:
+            raise ValueError(
+                f"the reach term needs a sphere, box or cylinder object; the object's geom "
+                f"type is {mujoco.mjtGeom(shape).name}: set its weight to 0"
+            )
         if self.objects is None:
-            size = self.hand.mj_model.geom_size[geom][None]
-        else:
-            size = object_sizes(self.hand, self.objects)
-        return {"object_shape": shape, "object_size": np.asarray(size, np.float32)}
+            size = jnp.broadcast_to(jnp.asarray(self.hand.mj_model.geom_size[geom]), (*batch, 3))
+        else:  # element b * M + m is variant m
+            size = jnp.tile(
+                jnp.asarray(object_sizes(self.hand, self.objects)),
+                (batch[0] // self.num_variants, 1),
+            )
+        return {"object_shape": shape, "object_size": size.astype(jnp.float32)}
 
     def _score(self, planned, feasible, out) -> Evaluation:
         """Score rollouts (``B * M`` of them, variant-major within each setting) of ``B`` plans."""
@@ -330,14 +330,7 @@ class Objective:
         batch = tiled.duration.shape
         targets = jnp.broadcast_to(jnp.asarray(self.targets), (*batch, *self.targets.shape))
         options = dict(self.cost_options)
-        geometry = self._object_geometry()
-        if geometry:
-            size = jnp.asarray(geometry["object_size"])
-            geometry["object_size"] = (
-                jnp.tile(size, (batch[0] // size.shape[0], 1))
-                if (size.shape[0] > 1)
-                else jnp.broadcast_to(size[0], (*batch, 3))
-            )
+        geometry = self._object_geometry(batch)
         cost = grasp_cost(
             tiled,
             out,

@@ -58,6 +58,15 @@ class Objects(NamedTuple):
         """The variants at ``index`` (an int array or slice)."""
         return Objects(*(np.asarray(x)[index] for x in self))
 
+    def key(self) -> tuple:
+        """A hashable key of the variants (the arrays' bytes; :meth:`from_key` inverts it)."""
+        return tuple(np.asarray(x, np.float64).tobytes() for x in self)
+
+    @staticmethod
+    def from_key(key: tuple) -> Objects:
+        radius, mass, friction, offset = (np.frombuffer(k, np.float64) for k in key)
+        return Objects(radius, mass, friction, offset.reshape(-1, 2))
+
     def digest(self) -> list:
         """A JSON-able record of the variants (for fingerprints)."""
         return [np.asarray(x, np.float64).round(12).tolist() for x in self]
@@ -189,7 +198,7 @@ class BatchedModel(NamedTuple):
 
 def batched_model(hand: Hand, objects: Objects) -> BatchedModel:
     """The variants' MJX models, for a ``vmap`` with :func:`model_axes`."""
-    return _batched_model(hand, tuple(np.asarray(x, np.float64).tobytes() for x in objects))
+    return _batched_model(hand, objects.key())
 
 
 def model_axes(model: mjx.Model, batched: tuple[int, ...]):
@@ -200,9 +209,7 @@ def model_axes(model: mjx.Model, batched: tuple[int, ...]):
 
 @functools.lru_cache(maxsize=8)
 def _batched_model(hand: Hand, key) -> BatchedModel:
-    radius, mass, friction, offset = (np.frombuffer(k, np.float64) for k in key)
-    objects = Objects(radius, mass, friction, offset.reshape(-1, 2))
-    models = object_models(hand, objects)
+    models = object_models(hand, Objects.from_key(key))
     # Concrete arrays even when first called under a trace (the cache outlives it).
     with jax.ensure_compile_time_eval(), jax.numpy_rank_promotion("allow"):
         puts = [mjx.put_model(m) for m in models]

@@ -24,6 +24,7 @@ Dimensions: ``S`` seeds (or starts), ``D`` coordinates, ``n`` via points,
 
 from __future__ import annotations
 
+import time
 from typing import NamedTuple
 
 import jax
@@ -120,14 +121,21 @@ class SearchResult(NamedTuple):
     """Method-specific logs (gradient: compile seconds, probe cosines, zeroed gradients)."""
 
 
-def _best_so_far(values: np.ndarray) -> np.ndarray:
-    return np.minimum.accumulate(np.where(np.isfinite(values), values, np.inf), axis=-1)
+def _result(values, points, seconds, per_evaluation, extra=None) -> SearchResult:
+    """Values (S, E) at points (S, E, D): best-so-far, and each seed's best point."""
+    values = np.where(np.isfinite(values), values, np.inf)  # non-finite never counts as best
+    best = np.argmin(values, axis=1)
+    return SearchResult(
+        np.minimum.accumulate(values, axis=-1),
+        points[np.arange(len(values)), best],
+        np.asarray(seconds),
+        float(per_evaluation),
+        extra,
+    )
 
 
 def random_search(evaluate, space: Space, seeds: int, budget: int, *, batch: int = 16, seed=0):
     """Uniform samples of the box; ``budget`` evaluations per seed, in rounds of ``batch``."""
-    import time
-
     rng = np.random.default_rng([seed, 7])
     values, points, seconds = [], [], []
     clock = time.perf_counter()
@@ -137,17 +145,11 @@ def random_search(evaluate, space: Space, seeds: int, budget: int, *, batch: int
         values.append(evaluate(u.reshape(-1, space.dims)).reshape(seeds, size))
         points.append(u)
         seconds += [time.perf_counter() - clock] * size
-    values, points = np.concatenate(values, 1), np.concatenate(points, 1)
-    best = np.nanargmin(np.where(np.isfinite(values), values, np.nan), axis=1)
-    return SearchResult(
-        _best_so_far(values), points[np.arange(seeds), best], np.asarray(seconds), 1.0
-    )
+    return _result(np.concatenate(values, 1), np.concatenate(points, 1), seconds, 1.0)
 
 
 def grid(evaluate, space: Space, budget: int):
-    """A k x k grid (``k = floor(sqrt(budget))``) of the 2-D box, in one batch."""
-    import time
-
+    """A k x k grid of cell centres (``k = floor(sqrt(budget))``) of the 2-D box, in one batch."""
     if space.dims != 2:
         raise ValueError(f"grid needs a 2-D space; this one has {space.dims} dimensions")
     k = int(np.floor(np.sqrt(budget)))
@@ -156,9 +158,7 @@ def grid(evaluate, space: Space, budget: int):
     clock = time.perf_counter()
     values = evaluate(u)
     elapsed = time.perf_counter() - clock
-    return SearchResult(
-        _best_so_far(values[None]), u[np.nanargmin(values)][None], np.full(len(u), elapsed), 1.0
-    )
+    return _result(values[None], u[None], np.full(len(u), elapsed), 1.0)
 
 
 def cross_entropy(
@@ -167,8 +167,6 @@ def cross_entropy(
 ):  # fmt: skip
     """CEM on ``logit(u)``: a diagonal Gaussian per seed, refitted to its best ``elite`` fraction
     of each generation of ``population`` samples, ``budget // population`` generations."""
-    import time
-
     rng = np.random.default_rng([seed, 11])
     D = space.dims
     mean = np.broadcast_to(
@@ -188,11 +186,7 @@ def cross_entropy(
         values.append(v)
         points.append(u)
         seconds += [time.perf_counter() - clock] * population
-    values, points = np.concatenate(values, 1), np.concatenate(points, 1)
-    best = np.argmin(np.where(np.isfinite(values), values, np.inf), axis=1)
-    return SearchResult(
-        _best_so_far(values), points[np.arange(seeds), best], np.asarray(seconds), 1.0
-    )
+    return _result(np.concatenate(values, 1), np.concatenate(points, 1), seconds, 1.0)
 
 
 def gradient_descent(
@@ -218,8 +212,6 @@ def gradient_descent(
     central differences at the step's scale (the learning rate) and logs their
     cosine (``extra["cosine"]``, per element; not counted in the budget).
     """
-    import time
-
     S, D = starts.shape
     schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.1)
     optimizer = optax.chain(clip_per_element(clip_norm), optax.adam(schedule))
@@ -247,40 +239,31 @@ def gradient_descent(
     rng = np.random.default_rng([seed, 13])
     values, points, seconds, cosines, zeroed = [], [], [], [], []
     clock = time.perf_counter()
-    ratio = rollouts_per_step
+    ratio, step_seconds = rollouts_per_step, []
     for k in range(steps):
         before = np.asarray(z)
         begin = time.perf_counter()
         z, state, v, g, bad = step(z, state)
         v, g = np.asarray(v), np.asarray(g)
+        step_seconds.append(time.perf_counter() - begin)
         values.append(v)
         points.append(_sigmoid(before))
         zeroed.append(np.asarray(bad))
         seconds.append(time.perf_counter() - clock)
         if rollouts_per_step is None:
-            durations = np.diff(np.concatenate([[0.0], seconds]))
-            durations[0] = time.perf_counter() - begin if k == 0 else durations[0]
-            ratio = float(np.median(durations)) / float(forward_seconds)
+            ratio = float(np.median(step_seconds)) / float(forward_seconds)
             if budget is not None and (k + 1) * ratio >= budget:
                 break
         if directions and forward is not None and k % probe_every == 0:
             probe = time.perf_counter()
             cosines.append(_probe(forward, before, g, directions, float(schedule(k)), rng))
             clock += time.perf_counter() - probe  # diagnostics are not the method's time
-    values = np.stack(values, 1)  # (S, steps)
-    points = np.stack(points, 1)
-    best = np.argmin(np.where(np.isfinite(values), values, np.inf), axis=1)
-    return SearchResult(
-        _best_so_far(values),
-        points[np.arange(S), best],
-        np.asarray(seconds),
-        float(ratio),
-        {
-            "compile_seconds": compile_seconds,
-            "cosine": np.asarray(cosines),
-            "zeroed": np.stack(zeroed, 1),
-        },
-    )
+    extra = {
+        "compile_seconds": compile_seconds,
+        "cosine": np.asarray(cosines),
+        "zeroed": np.stack(zeroed, 1),
+    }
+    return _result(np.stack(values, 1), np.stack(points, 1), seconds, ratio, extra)
 
 
 def _probe(forward, z, grad, directions, scale, rng) -> np.ndarray:
