@@ -182,6 +182,63 @@ def _hand_and_task(model, durations):
     return hand, task
 
 
+PICK_WEIGHTS = {"reach": 1e4}
+"""The pick task's cost weights over the defaults: the reach term on (the rest as
+mjx_hand.DEFAULT_WEIGHTS)."""
+
+
+def pick_setup(args, objects: int, held_out: int):
+    """The hand, its pick task (:func:`mjx_hand.pick_task`), the objective on ``objects``
+    training objects (smooth cost, ``PICK_WEIGHTS``) and ``held_out`` held-out objects."""
+    import mjx_hand
+
+    hand = mjx_hand.Hand.load(args.model)
+    task = mjx_hand.pick_task(
+        hand, **({} if not args.lift_height else {"lift_height": args.lift_height})
+    )
+    objective = mjx_hand.Objective.create(
+        hand, task, planned_lift=True, objects=mjx_hand.sample_objects(objects, seed=args.seed),
+        smooth=True, weights=PICK_WEIGHTS, backend=args.backend,
+        max_duration=1.5 * float(np.sum(task.durations)),
+        **({} if args.hold is None else {"hold": args.hold}),
+    )  # fmt: skip
+    return hand, task, objective, mjx_hand.held_out_objects(held_out, seed=args.seed)
+
+
+class UnitForward:
+    """``(N, D)`` unit coordinates of a :class:`mjx_hand.search.Space` -> ``(N,)`` total
+    costs of ``objective``'s forward calls. Batches are padded to a power of two (at least
+    8), so its plan and score programs compile for few shapes."""
+
+    def __init__(self, objective, space):
+        import jax
+
+        self.objective, self.space = objective, space
+        self._decode = jax.jit(space.decode)
+
+    def decode(self, u):
+        """(N, D) -> (durations, accels) as NumPy arrays."""
+        import jax
+        import jax.numpy as jnp
+
+        return jax.device_get(self._decode(jnp.asarray(u, jnp.float32)))
+
+    def settings(self, durations, accels):
+        """The :class:`mjx_hand.Evaluation` of plan settings (N, n-1), (N, n, J), padded."""
+        import jax
+
+        count = len(durations)
+        size = max(8, 1 << int(np.ceil(np.log2(max(count, 1)))))
+        padded = [
+            np.concatenate([x, np.repeat(x[:1], size - count, 0)]) for x in (durations, accels)
+        ]
+        evaluation = self.objective(*padded)
+        return jax.tree.map(lambda x: np.asarray(x)[:count], evaluation)
+
+    def __call__(self, u):
+        return np.asarray(self.settings(*self.decode(u)).cost.total, float)
+
+
 def acceleration_axes(task, low: float, high: float):
     """Two factors on the blend accelerations: the start blend, and every later blend."""
     from mjx_hand.sweep import Axis

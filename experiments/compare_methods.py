@@ -38,8 +38,6 @@ import _common
 import numpy as np
 
 METHODS = {"2d": ("grid", "random", "cem", "gradient"), "full": ("random", "cem", "gradient")}
-WEIGHTS = {"reach": 1e4}
-"""The cost's weights over the defaults: the reach term on (the rest as DEFAULT_WEIGHTS)."""
 
 
 def main(argv=None):
@@ -72,9 +70,7 @@ def main(argv=None):
 
 def run(args, folder):
     import jax
-    import jax.numpy as jnp
 
-    import mjx_hand
     from mjx_hand import search
 
     quick = args.quick
@@ -84,17 +80,7 @@ def run(args, folder):
     reference_budget = args.reference or (128 if quick else 2048)
     regimes = [r.strip() for r in args.regimes.split(",") if r.strip()]
     chosen = {m.strip() for m in args.methods.split(",")}
-    hand = mjx_hand.Hand.load(args.model)
-    task = mjx_hand.pick_task(
-        hand, **({} if not args.lift_height else {"lift_height": args.lift_height})
-    )
-    objects = mjx_hand.sample_objects(count, seed=args.seed)
-    held_out = mjx_hand.held_out_objects(held_count, seed=args.seed)
-    objective = mjx_hand.Objective.create(
-        hand, task, planned_lift=True, objects=objects, smooth=True, weights=WEIGHTS,
-        backend=args.backend, max_duration=1.5 * float(np.sum(task.durations)),
-        **({} if args.hold is None else {"hold": args.hold}),
-    )  # fmt: skip
+    _, task, objective, held_out = _common.pick_setup(args, count, held_count)
     print(f"task: pick and lift, {objective.num_steps} physics steps per rollout, {count} objects")
     metrics = {
         "budget_settings_per_seed": budget, "objects": count, "held_out": held_count,
@@ -104,25 +90,15 @@ def run(args, folder):
     arrays = {}
     S = args.seeds * args.starts
 
-    def forward(u):
-        """(N, D) unit coordinates -> (N,) totals, on the forward backend (batches padded to
-        a power of two, so the plan and score programs compile for few shapes)."""
-        u = np.asarray(u)
-        size = max(8, 1 << int(np.ceil(np.log2(max(len(u), 1)))))
-        padded = np.concatenate([u, np.repeat(u[:1], size - len(u), 0)])
-        durations, accels = decode_jit(space, padded)
-        return np.asarray(objective(durations, accels).cost.total, float)[: len(u)]
-
-    decoded = {}
+    forwards = {}
 
     def decode_jit(space, u):
-        if space.kind not in decoded:
-            decoded[space.kind] = jax.jit(space.decode)
-        return jax.device_get(decoded[space.kind](jnp.asarray(u, jnp.float32)))
+        return forwards[space.kind].decode(u)
 
     for regime in regimes:
         space = search.Space(task.points, task.durations, regime)
         space.check()
+        forward = forwards[regime] = _common.UnitForward(objective, space)
         print(f"\n## regime {regime}: {space.dims} dimensions", flush=True)
         out = {"dims": space.dims}
         reference = best_known(forward, space, reference_budget, args)

@@ -1,20 +1,34 @@
-"""The main demo: sweep blend accelerations on the embedded hand, then tune from the sweep's median.
+"""The main demo: tune a pick-and-lift plan's timing, and test it on objects it never saw.
 
-1. Inverse kinematics puts the fingertips on the object (the default task):
-   via points pre-grasp -> approach -> grasp, an LSPB plan through them.
-2. A small sweep: a 3 x 3 grid of two blend-acceleration factors, every
-   setting rolled out at once in MJX (closing, palm lift, hold) and scored
-   by the grasp cost.
-3. A short gradient tuning of every blend acceleration and segment duration
-   from the sweep's median setting (Adam, feasible at every step).
-4. A summary table; plots and metrics in results/demo/<timestamp>/.
+1. The task (:func:`mjx_hand.pick_task`): pre-grasp -> approach -> grasp ->
+   lifted grasp, one LSPB plan whose 13th coordinate is the palm's rise, so
+   the lift's blends set how hard the held object is accelerated. Inverse
+   kinematics in C MuJoCo (no compile).
+2. Tuning on ``--objects`` randomized training objects (radius +-20%, mass
+   x0.5-2, friction 0.4-1.0, placement +-1 cm): every segment duration and
+   blend acceleration (the full space of :class:`mjx_hand.search.Space`,
+   55 coordinates on the embedded hand), by ``--method``:
 
-    python experiments/demo.py [--grid 3] [--steps 8]
+   - ``cem`` (default): the cross-entropy method on forward rollouts, which
+     reached lower costs than gradient descent for the same budget on this
+     task (BENCHMARKS.md section 11);
+   - ``gradient``: batched Adam through the differentiable MJX rollout
+     (:func:`mjx_hand.search.gradient_descent`); its ``value_and_grad``
+     compiles for about 6-10 minutes on a 2-core CPU.
+
+3. The default timing (the task's durations, blends at twice the sufficient
+   bound) and the tuned one on ``--held-out`` objects never used in tuning:
+   success (the object still held after the lift, drift <= 5 mm), cost,
+   duration.
+
+Output in results/demo/<timestamp>/: metrics.json, tuning.png (best cost
+against rollouts), plans.png (the two plans' q, qd, qdd).
+
+    python experiments/demo.py [--method cem|gradient] [--budget 192] [--objects 8]
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 import _common
@@ -23,117 +37,150 @@ import numpy as np
 
 def main(argv=None):
     p = _common.parser(__doc__, "demo")
-    p.add_argument("--grid", type=int, default=3, help="sweep points per axis")
-    p.add_argument("--steps", type=int, default=8, help="tuning steps")
-    p.add_argument("--learning-rate", type=float, default=0.05)
+    p.add_argument("--method", choices=("cem", "gradient"), default="cem")
+    p.add_argument("--budget", type=int, default=None,
+                   help="settings evaluated in tuning (CEM; default 192, --quick 32)")  # fmt: skip
+    p.add_argument("--population", type=int, default=16, help="CEM samples per generation")
+    p.add_argument("--steps", type=int, default=8, help="gradient steps (--method gradient)")
+    p.add_argument("--starts", type=int, default=4, help="gradient starts (--method gradient)")
+    p.add_argument("--learning-rate", type=float, default=0.3)
+    p.add_argument("--objects", type=int, default=None, help="training objects (default 8; 2)")
+    p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 64; 8)")
     args = p.parse_args(argv)
     folder = _common.start(args)
     clock = _common.Clock()
 
+    from mjx_hand import search
+
+    budget = args.budget or (32 if args.quick else 192)
+    count = args.objects or (2 if args.quick else 8)
+    held_count = args.held_out or (8 if args.quick else 64)
+    _, task, objective, held_out = _common.pick_setup(args, count, held_count)
+    space = search.Space(task.points, task.durations, "full")
+    space.check()
+    forward = _common.UnitForward(objective, space)
+    setup_s = clock()
+    print(f"pick task: {space.dims} timing coordinates, {objective.num_steps} physics steps per "
+          f"rollout, {count} training objects; setup {setup_s:.1f} s", flush=True)  # fmt: skip
+
+    started = clock()
+    if args.method == "cem":
+        result = search.cross_entropy(
+            forward, space, 1, budget, population=args.population, seed=args.seed
+        )
+        rollouts = np.arange(1, result.best.shape[1] + 1) * count
+    else:
+        result = gradient(args, objective, space)
+        rollouts = None  # steps, not rollouts: a step's cost in rollouts is measured apart
+    tune_s = clock() - started
+    best = int(np.argmin(result.best[:, -1]))
+    tuned_u = result.best_u[best]
+    print(f"tuning ({args.method}): {tune_s:.1f} s, best training cost {result.best[best, -1]:.4g}",
+          flush=True)  # fmt: skip
+
+    started = clock()
+    held = _common.UnitForward(objective.with_objects(held_out), space)
+    tuned = forward.decode(tuned_u[None])
+    durations = np.concatenate([task.durations[None], tuned[0]])  # default, tuned
+    accels = np.concatenate([task.accels[None], tuned[1]])
+    train, test = forward.settings(durations, accels), held.settings(durations, accels)
+    rows = {}
+    for i, label in enumerate(("default", "tuned")):
+        rows[label] = {
+            "duration": float(np.sum(durations[i])),
+            "training_cost": float(train.cost.total[i]),
+            "training_success": float(train.success[i]),
+            "held_out_cost": float(test.cost.total[i]),
+            "held_out_success": float(test.success[i]),
+            "feasible": bool(test.feasible[i]),
+        }
+    held_s = clock() - started
+
+    print()
+    print(f"| timing | duration [s] | training cost ({count} objects) | held-out cost "
+          f"({held_count} objects) | held-out success |")  # fmt: skip
+    print("|---|---|---|---|---|")
+    for label, r in rows.items():
+        print(f"| {label} | {r['duration']:.3f} | {r['training_cost']:.4g} "
+              f"| {r['held_out_cost']:.4g} | {r['held_out_success']:.0%} |")  # fmt: skip
+    wall = clock()
     import jax
 
-    import lspb_jax
-    from mjx_hand.sweep import sweep
-    from mjx_hand.tune import tune
-
-    hand, task, objective = _common.setup(args)
-    residual = np.round(task.residual * 1e3, 2)
-    print(f"IK residuals [mm]: approach {residual[0].tolist()}, grasp {residual[1].tolist()}")
-    axes = _common.acceleration_axes(task, 1.0, 4.0)
-    forward = dataclasses.replace(objective, differentiable=False)
-    started = clock()
-    swept = sweep(
-        forward, axes, num=args.grid**2, method="grid", durations=task.durations,
-        accels=task.accels, out=os.path.join(folder, "sweep.csv"),
-    )  # fmt: skip
-    sweep_s = clock() - started
-    median = swept.median
-    started = clock()
-    tuned = tune(
-        objective, swept.durations[median][None], swept.accels[median][None], steps=args.steps,
-        learning_rate=args.learning_rate, checkpoint=os.path.join(folder, "tune.npz"),
-    )  # fmt: skip
-    tune_s = clock() - started
-    history = tuned.history
-    best_step = int(tuned.best_step[0])
-
-    rows = []
-    for label, index in (("sweep best", swept.best), ("sweep median", median)):
-        rows.append(
-            (label, swept.values[index], swept.durations[index], swept.total[index],
-             {k: v[index] for k, v in swept.terms.items()})
-        )  # fmt: skip
-    rows.append(
-        (f"tuned from median ({args.steps} steps)", None, tuned.durations[0], tuned.total[0],
-         {k: history[k][best_step, 0] for k in objective.weights})
-    )  # fmt: skip
-    print()
-    print(
-        "| setting | accel factors (start, later) | durations [s] | total cost | arrival [mm] | contact | object drift in hold beyond 5 mm [mm] | duration [s] |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    table = []
-    for label, values, durations, total, terms in rows:
-        factors = "-" if values is None else f"{values[0]:.2f}, {values[1]:.2f}"
-        drift = np.sqrt(terms["hold"]) * 1e3
-        print(
-            f"| {label} | {factors} | {np.round(durations, 3).tolist()} | {total:.4g} "
-            f"| {np.sqrt(terms['arrival']) * 1e3:.2f} | {terms['contact']:.3f} "
-            f"| {drift:.2f} | {terms['duration']:.3f} |"
-        )
-        table.append({"setting": label, "total": total, "durations": durations, **terms})
-    wall = clock()
     metrics = {
-        "rows": table,
-        "sweep_settings": len(swept.total),
-        "sweep_seconds_including_compile": sweep_s,
-        "tune_steps": tuned.steps,
-        "tune_seconds_including_compile": tune_s,
-        "tuning_lowered_the_median_cost_by": float(history["total"][0, 0] - tuned.total[0]),
+        "method": args.method,
+        "rows": rows,
+        "objects": count,
+        "held_out": held_count,
+        "settings_evaluated": int(result.best.shape[1]),
+        "training_rollouts": None if rollouts is None else int(rollouts[-1]),
+        "seconds": {"setup": setup_s, "tuning_with_compile": tune_s, "held_out": held_s},
         "wall_seconds": wall,
         "device": str(jax.devices()[0].device_kind),
+        "forward_backend": objective.forward_backend,
     }
+    if result.extra:
+        metrics["gradient_compile_seconds"] = float(result.extra["compile_seconds"])
     _common.write_json(os.path.join(folder, "metrics.json"), metrics)
-    plot(folder, swept, axes, history, objective, task, tuned, median, lspb_jax)
-    print(
-        f"\nsweep {sweep_s:.1f} s, tuning {tune_s:.1f} s (both with compile); wall time {wall:.1f} s"
+    plot(folder, result, best, rollouts, rows, task, forward, tuned_u)
+    print(f"\nsetup {setup_s:.1f} s, tuning {tune_s:.1f} s (with compile), held-out "
+          f"{held_s:.1f} s; wall time {wall:.1f} s")  # fmt: skip
+    print(f"plots (tuning.png, plans.png) and metrics in {folder}")
+    return metrics
+
+
+def gradient(args, objective, space):
+    """Batched Adam from the task's timing and ``starts - 1`` perturbed starts."""
+    import jax.numpy as jnp
+
+    from mjx_hand import search
+
+    rng = np.random.default_rng([args.seed, 17])
+    start = search._logit(space.encode_start())
+    z = start + 0.5 * rng.standard_normal((args.starts, space.dims))
+    z[0] = start
+
+    def loss(durations, accels):
+        points = jnp.broadcast_to(jnp.asarray(objective.points), accels.shape)
+        return objective.evaluate(durations, accels, points).cost.total
+
+    return search.gradient_descent(
+        loss, space, search._sigmoid(z), args.steps, learning_rate=args.learning_rate
     )
-    print(f"plots (sweep_and_tuning.png, plans.png) and metrics in {folder}")
 
 
-def plot(folder, swept, axes, history, objective, task, tuned, median, lspb_jax):
+def plot(folder, result, best, rollouts, rows, task, forward, tuned_u):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
-    side = int(round(np.sqrt(len(swept.total))))
-    grid = swept.total.reshape(side, side).T
-    mesh = left.pcolormesh(
-        np.unique(swept.values[:, 0]), np.unique(swept.values[:, 1]), grid, shading="nearest"
+    import lspb_jax
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    x = rollouts if rollouts is not None else np.arange(1, result.best.shape[1] + 1)
+    ax.plot(x, result.best[best], "k", lw=2, label="tuned: best so far")
+    ax.axhline(rows["default"]["training_cost"], color="C1", ls="--", label="default timing")
+    ax.set_yscale("log")
+    ax.set_xlabel("training rollouts" if rollouts is not None else "gradient steps")
+    ax.set_ylabel("cost on the training objects")
+    ax.set_title(
+        f"held-out success: default {rows['default']['held_out_success']:.0%}, "
+        f"tuned {rows['tuned']['held_out_success']:.0%}"
     )
-    fig.colorbar(mesh, ax=left, label="grasp cost")
-    left.set_xlabel(f"{axes[0].name} factor")
-    left.set_ylabel(f"{axes[1].name} factor")
-    left.set_title("sweep")
-    steps = np.arange(len(history["total"]))
-    right.plot(steps, history["total"][:, 0], "k", lw=2, label="total")
-    for name, weight in objective.weights.items():
-        if np.any(history[name][:, 0] > 0):
-            right.plot(steps, weight * history[name][:, 0], lw=1, label=f"{weight:g} x {name}")
-    right.set_yscale("log")
-    right.set_xlabel("tuning step")
-    right.set_title("tuning from the sweep's median")
-    right.legend(fontsize=7)
+    ax.legend()
     fig.tight_layout()
-    fig.savefig(os.path.join(folder, "sweep_and_tuning.png"), dpi=110)
+    fig.savefig(os.path.join(folder, "tuning.png"), dpi=110)
     plt.close(fig)
+    durations, accels = forward.decode(tuned_u[None])
     plans = {
-        "sweep median": lspb_jax.plan(task.points, swept.durations[median], swept.accels[median]),
-        "tuned": lspb_jax.plan(tuned.points[0], tuned.durations[0], tuned.accels[0]),
+        "default": lspb_jax.plan(task.points, task.durations, task.accels),
+        "tuned": lspb_jax.plan(task.points, durations[0], accels[0]),
     }
-    _common.plot_profiles(os.path.join(folder, "plans.png"), plans, "q, qd, qdd of the 12 joints")
+    joints = task.points.shape[1] - 1
+    _common.plot_profiles(
+        os.path.join(folder, "plans.png"), plans,
+        f"q, qd, qdd of the {joints} joints and the palm's rise",
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

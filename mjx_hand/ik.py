@@ -12,6 +12,12 @@ Jacobian by forward-mode autodiff, and makes a damped least-squares
 with the damping raised where a step would not reduce the error. A fixed
 number of iterations, so the solve is one jit-compiled program that
 ``vmap``s over any batch of targets.
+
+``backend="mujoco"`` runs the same iterations in C MuJoCo (float64,
+``mj_kinematics`` and ``mj_jacSite``): nothing to compile, so a one-off
+solve (a task's via points, :func:`mjx_hand.default_task`) takes
+milliseconds instead of the MJX program's tens of seconds of tracing and
+compiling on a CPU. The two agree to solver tolerance (tests/test_default_hand.py).
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
+import numpy as np
 from jax.typing import ArrayLike
 
 from mjx_hand.model import Hand, mjx
@@ -74,6 +82,7 @@ def solve_ik(
     iterations: int = 60,
     damping: float = 1e-2,
     qpos: ArrayLike | None = None,
+    backend: str = "mjx",
 ) -> IKResult:
     """Joint angles that put the fingertips on ``targets``.
 
@@ -87,11 +96,17 @@ def solve_ik(
       damping: initial damping ``lambda`` [m].
       qpos: (nq,) configuration of everything else (object, coupled joints);
         default the model's initial one.
+      backend: ``"mjx"`` (one jitted program, JAX arrays) or ``"mujoco"`` (C
+        MuJoCo, float64 NumPy arrays; see the module doc).
 
     Returns:
       :class:`IKResult` with the residual distance per target; reachable
       targets are reached to well under 1 mm.
     """
+    if backend == "mujoco":
+        return _solve_mujoco(hand, targets, frame, q_init, iterations, damping, qpos)
+    if backend != "mjx":
+        raise ValueError(f"backend = {backend!r} must be 'mjx' or 'mujoco'")
     targets = to_world(hand, targets, frame, qpos)
     if targets.shape[-2:] != (hand.num_fingertips, 3):
         raise ValueError(
@@ -151,3 +166,78 @@ def _solver(hand: Hand, iterations: int):
         return q, jnp.linalg.norm(target - reached, axis=-1), reached
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, None, None)))
+
+
+def _solve_mujoco(hand, targets, frame, q_init, iterations, damping, qpos) -> IKResult:
+    """:func:`solve_ik`'s iterations in C MuJoCo, element by element (float64)."""
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    base = np.array(hand.qpos0 if qpos is None else qpos, np.float64)
+    targets = np.asarray(targets, np.float64)
+    if frame != "world":
+        if frame not in ("palm", "object"):
+            raise ValueError(f"frame {frame!r} must be 'world', 'palm' or 'object'")
+        body = hand.palm_body_id if frame == "palm" else hand.object_body_id
+        if body is None:
+            raise ValueError("frame='object' needs a model with a free object body")
+        d.qpos[:] = base
+        mujoco.mj_kinematics(m, d)
+        targets = d.xpos[body] + np.einsum("ij,...fj->...fi", d.xmat[body].reshape(3, 3), targets)
+    F, J = hand.num_fingertips, hand.num_joints
+    if targets.shape[-2:] != (F, 3):
+        raise ValueError(
+            f"targets must have shape (..., F, 3) with F = {F} fingertips "
+            f"({', '.join(hand.fingertip_names)}); got {targets.shape}"
+        )
+    batch = targets.shape[:-2]
+    start = base[hand.qpos_ids] if q_init is None else np.asarray(q_init, np.float64)
+    start = np.broadcast_to(start, (*batch, J)).reshape(-1, J)
+    lower, upper = np.asarray(hand.joint_ranges, np.float64).T
+    sites = np.asarray(hand.fingertip_site_ids)
+    # d qpos / d q (nq, J): the actuated joints, and coupled joints following their sources.
+    chain = np.zeros((m.nq, J))
+    chain[hand.qpos_ids, np.arange(J)] = 1.0
+    for target, source, gain in hand.coupled:
+        chain[target] = gain * chain[source]
+    moved = np.flatnonzero(np.any(chain, axis=1))  # qpos of one-dof joints (hinge, slide)
+    dof_of = {int(m.jnt_qposadr[j]): int(m.jnt_dofadr[j]) for j in range(m.njnt)}
+    dofs = np.array([dof_of[int(a)] for a in moved])
+    chain = chain[moved]
+    jacp = np.zeros((3, m.nv))
+
+    def positions(q):
+        d.qpos[:] = base
+        d.qpos[hand.qpos_ids] = q
+        for target, source, gain in hand.coupled:
+            d.qpos[target] = gain * d.qpos[source]
+        mujoco.mj_kinematics(m, d)
+        return d.site_xpos[sites].copy()
+
+    def jacobian():  # (3F, J) at the configuration positions() last set
+        mujoco.mj_comPos(m, d)
+        rows = []
+        for site in sites:
+            mujoco.mj_jacSite(m, d, jacp, None, int(site))
+            rows.append(jacp[:, dofs] @ chain)
+        return np.concatenate(rows)
+
+    solved, residual, reached = [], [], []
+    for target, q in zip(targets.reshape(-1, F, 3), start, strict=True):
+        q, lam = np.clip(q, lower, upper), float(damping)
+        for _ in range(iterations):
+            e = (target - positions(q)).reshape(-1)
+            jac = jacobian()
+            step = np.linalg.solve(jac.T @ jac + lam**2 * np.eye(J), jac.T @ e)
+            candidate = np.clip(q + step, lower, upper)
+            better = np.sum(np.square(target - positions(candidate))) < np.sum(np.square(e))
+            q = candidate if better else q  # Levenberg-Marquardt, as solve_ik
+            lam = float(np.clip(lam * 0.5 if better else lam * 4.0, 1e-6, 10.0))
+        at = positions(q)
+        solved.append(q)
+        residual.append(np.linalg.norm(target - at, axis=-1))
+        reached.append(at)
+    return IKResult(
+        np.reshape(solved, (*batch, J)),
+        np.reshape(residual, (*batch, F)),
+        np.reshape(reached, (*batch, F, 3)),
+    )

@@ -7,7 +7,8 @@ small ``press`` depth (so the closed fingers push on it). Where two such rays
 are closer than the fingertips' width plus ``gap`` on the object (fingers side
 by side, as on four-finger hands), they are spread apart around the object
 until they are not (or, for many fingers, evenly). The via points come from
-inverse kinematics: the pre-grasp joint angles, an approach pose with the
+inverse kinematics (C MuJoCo's, :func:`mjx_hand.solve_ik`, so a task costs no
+compile): the pre-grasp joint angles, an approach pose with the
 fingertips ``standoff`` outside their targets, and the grasp pose.
 """
 
@@ -71,8 +72,9 @@ def default_task(
     grasp = centre + (radius - press) * direction
     approach = centre + (radius + standoff) * direction
     solved = solve_ik(
-        hand, np.stack([approach, grasp]), q_init=np.stack([start_q, start_q]), iterations=100
-    )
+        hand, np.stack([approach, grasp]), q_init=np.stack([start_q, start_q]), iterations=100,
+        backend="mujoco",
+    )  # fmt: skip
     points = np.concatenate([start_q[None], np.asarray(solved.q)]).astype(np.float32)
     durations = np.asarray(durations, np.float32)
     accels = 2.0 * np.asarray(lspb_jax.accel_bounds(points, durations)) + 1.0

@@ -386,7 +386,7 @@ def test_ik_reaches_reachable_targets(scenes, name):
     m = hand.mj_model
     rng = np.random.default_rng(1)
     lower, upper = hand.joint_ranges[:, 0], hand.joint_ranges[:, 1]
-    # Batch 2, as default_task solves (approach, grasp): the same compiled program.
+    # Batch 2 (approach and grasp, as default_task solves them with C MuJoCo).
     q_true = rng.uniform(lower + 0.2 * (upper - lower), upper - 0.2 * (upper - lower), (2, 16))
     d = mujoco.MjData(m)
     targets = []

@@ -181,6 +181,35 @@ def test_ik_reaches_targets_on_the_object(hand):
     local = np.einsum("ji,bfj->bfi", rotation, targets - position)
     again = mjx_hand.solve_ik(hand, local, frame="object", iterations=100)
     assert np.all(np.asarray(again.residual) < 1e-3)
+    # C MuJoCo's iterations (what default_task uses): the same targets reached, and the same
+    # angles as MJX's float32 solve, from the same start.
+    for frame, goal in (("world", targets), ("object", local)):
+        c = mjx_hand.solve_ik(hand, goal, frame=frame, iterations=100, backend="mujoco")
+        assert c.q.dtype == np.float64 and c.residual.shape == (2, 3)
+        assert np.all(c.residual < 1e-3), c.residual
+        np.testing.assert_allclose(np.stack([tips(q) for q in c.q]), targets, atol=1e-3)
+        np.testing.assert_allclose(c.q, np.asarray(result.q), atol=2e-3)
+    with pytest.raises(ValueError, match="backend = 'cuda' must be 'mjx' or 'mujoco'"):
+        mjx_hand.solve_ik(hand, targets, backend="cuda")
+
+
+def test_mujoco_ik_follows_coupled_joints():
+    """The C MuJoCo solve on the tendon-coupled hand: its Jacobian includes the joints that
+    follow the actuated ones, so it converges to rounding in 40 iterations (measured: without
+    them, 2.3e-4 m is left)."""
+    tendon = mjx_hand.Hand.load(tendon=True)
+    m, d = tendon.mj_model, mujoco.MjData(tendon.mj_model)
+    lower, upper = tendon.joint_ranges[:, 0], tendon.joint_ranges[:, 1]
+    rng = np.random.default_rng(2)
+    q_true = rng.uniform(lower + 0.2 * (upper - lower), upper - 0.2 * (upper - lower), (4, 9))
+    targets = []
+    for q in q_true:
+        d.qpos[:] = np.asarray(tendon.full_qpos(q))  # coupled joints set by the hand's rule
+        mujoco.mj_kinematics(m, d)
+        targets.append(d.site_xpos[tendon.fingertip_site_ids].copy())
+    result = mjx_hand.solve_ik(tendon, np.stack(targets), iterations=40, backend="mujoco")
+    assert np.all(result.residual < 1e-9), result.residual
+    assert np.all((result.q >= lower) & (result.q <= upper))
 
 
 def test_default_task_puts_fingertips_on_the_object(hand):

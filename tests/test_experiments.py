@@ -230,6 +230,24 @@ def test_tune_timing(tmp_path, capsys):
         assert int(f["step"]) == 2
 
 
+def test_demo_tunes_the_pick_task_and_scores_held_out_objects(tmp_path, capsys):
+    """The main demo at --quick size (the embedded hand's pick task on C MuJoCo, CEM)."""
+    metrics, out = run("demo", "--quick", "--out", str(tmp_path), "--name", "d", capsys=capsys)
+    assert load(tmp_path / "d", "env.json")["forward_backend"] == "mujoco"
+    default, tuned = metrics["rows"]["default"], metrics["rows"]["tuned"]
+    assert metrics["settings_evaluated"] == 32 and metrics["training_rollouts"] == 64
+    # CEM never evaluates the default timing (it starts from the box's centre), so finding a
+    # lower training cost is a result; and the tuned row, evaluated again in another batch,
+    # reproduces the best cost the search reported.
+    assert tuned["training_cost"] < default["training_cost"]
+    assert f"best training cost {tuned['training_cost']:.4g}" in out
+    for row in (default, tuned):
+        assert row["feasible"] and row["held_out_success"] * 8 == round(row["held_out_success"] * 8)
+    assert default["duration"] == pytest.approx(1.1)  # the task's 0.4 + 0.3 + 0.4 s
+    for name in ("tuning.png", "plans.png"):
+        assert (tmp_path / "d" / name).stat().st_size > 10_000
+
+
 def test_compare_methods_sampling_methods(tmp_path, capsys):
     """The comparison's sampling side end to end (the default hand's pick task on C MuJoCo;
     its gradient side is mjx_hand.search.gradient_descent, tested in test_pick.py)."""
