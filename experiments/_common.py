@@ -67,6 +67,24 @@ def parser(doc: str, experiment: str) -> argparse.ArgumentParser:
     return p
 
 
+def results_folder(out: str, name: str | None = None) -> str:
+    """Create and return ``out/<name>`` (default name: a timestamp).
+
+    Raises:
+      FileExistsError: the folder exists (nothing in it is touched).
+    """
+    name = name or datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    folder = os.path.join(out, name)
+    os.makedirs(out, exist_ok=True)
+    try:
+        os.mkdir(folder)  # atomic: two runs cannot claim the same folder
+    except FileExistsError:
+        raise FileExistsError(
+            f"results folder {folder} exists; pass another --name or --out"
+        ) from None
+    return folder
+
+
 def start(args) -> str:
     """Set up JAX and warnings, and create the results folder (refusing an existing one)."""
     warnings.simplefilter("ignore")
@@ -78,11 +96,10 @@ def start(args) -> str:
 
     if args.jax_cache:
         jax.config.update("jax_compilation_cache_dir", args.jax_cache)
-    name = args.name or datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    folder = os.path.join(args.out, name)
-    if os.path.exists(folder):
-        raise SystemExit(f"error: results folder {folder} exists; pass another --name or --out")
-    os.makedirs(folder)
+    try:
+        folder = results_folder(args.out, args.name)
+    except FileExistsError as err:
+        raise SystemExit(f"error: {err}") from None
     write_json(os.path.join(folder, "config.json"), vars(args))
     env = environment()
     if hasattr(args, "backend"):
@@ -100,11 +117,15 @@ def start(args) -> str:
     return folder
 
 
-def environment() -> dict:
+PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "scipy", "lspb-jax")
+
+
+def environment(packages: tuple[str, ...] = PACKAGES) -> dict:
+    """Python, platform, JAX devices and the versions of ``packages`` (None: not installed)."""
     import jax
 
     versions = {}
-    for package in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "scipy", "lspb-jax"):
+    for package in packages:
         try:
             versions[package] = importlib.metadata.version(package)
         except importlib.metadata.PackageNotFoundError:
@@ -173,11 +194,25 @@ def _setup(model, lift, durations, hold, backend, differentiable):
     return hand, task, objective
 
 
+def load_hand(model: str | None):
+    """The hand of ``--model``: as given where it has a free object, else a bare hand (as
+    its authors ship it) placed in :func:`mjx_hand.scene`'s default scene: a table, a
+    sphere and a mocap mount."""
+    import mjx_hand
+
+    hand = mjx_hand.Hand.load(model)
+    if model is None or hand.object_body_id is not None:
+        return hand
+    print(f"{model} has no free object: it goes into mjx_hand.scene's default scene "
+          "(a table, a sphere, a mocap mount)", flush=True)  # fmt: skip
+    return mjx_hand.Hand.load(mjx_hand.scene(model))
+
+
 @functools.lru_cache(maxsize=4)
 def _hand_and_task(model, durations):
     import mjx_hand
 
-    hand = mjx_hand.Hand.load(model)
+    hand = load_hand(model)
     task = mjx_hand.default_task(hand, **({} if durations is None else {"durations": durations}))
     return hand, task
 
@@ -192,7 +227,7 @@ def pick_setup(args, objects: int, held_out: int):
     training objects (smooth cost, ``PICK_WEIGHTS``) and ``held_out`` held-out objects."""
     import mjx_hand
 
-    hand = mjx_hand.Hand.load(args.model)
+    hand = load_hand(args.model)
     task = mjx_hand.pick_task(
         hand, **({} if not args.lift_height else {"lift_height": args.lift_height})
     )

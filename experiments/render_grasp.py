@@ -21,148 +21,17 @@ frame_contact.png, frame_lifted.png, grasp.gif and grasp.mp4 (only when
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
 import os
-import platform
 import shutil
-import subprocess
 import sys
 import time
 import warnings
 
-BACKENDS = ("egl", "osmesa")
+import _common
+from _images import gl_renderer_name, save_gif, save_mp4, save_png, select_backend
+
 # The test suite's compilation cache (tests/conftest.py), shared with it.
-JAX_CACHE = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(
-    os.path.dirname(os.path.abspath(__file__)), "..", ".jax_cache"
-)
-GL_PACKAGES = (
-    "EGL: Debian/Ubuntu packages libegl1 libgl1 libgl1-mesa-dri (Mesa llvmpipe on a CPU; "
-    "the NVIDIA driver's libEGL on a GPU); OSMesa: libosmesa6"
-)
-# A renderer on a one-sphere model: does this backend draw anything here?
-_PROBE = """
-import mujoco, numpy as np
-m = mujoco.MjModel.from_xml_string(
-    "<mujoco><worldbody><light pos='0 0 1'/><geom type='sphere' size='.1'/></worldbody></mujoco>")
-d = mujoco.MjData(m)
-mujoco.mj_forward(m, d)
-r = mujoco.Renderer(m, 32, 32)
-r.update_scene(d)
-image = r.render()
-r.close()
-assert image.std() > 1.0, "the probe image is blank"
-"""
-
-
-# ---------------------------------------------------------------------------------------------
-# results folders (to move into a shared experiments helper module later)
-
-
-def make_results_folder(out: str, name: str | None = None) -> str:
-    """Create and return ``out/<name>`` (default name: a timestamp); refuse an existing one.
-
-    Raises:
-      FileExistsError: the folder exists (nothing in it is touched).
-    """
-    name = name or datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    folder = os.path.join(out, name)
-    os.makedirs(out, exist_ok=True)
-    try:
-        os.mkdir(folder)  # atomic: two runs cannot claim the same folder
-    except FileExistsError:
-        raise FileExistsError(
-            f"results folder {folder} already exists; refusing to overwrite it "
-            "(pass another --name or --out)"
-        ) from None
-    return folder
-
-
-def _atomic_path(path: str) -> str:
-    """A temporary path next to ``path`` (same folder, same extension, so writers see the format)."""
-    folder, base = os.path.split(path)
-    stem, ext = os.path.splitext(base)
-    return os.path.join(folder, f".{stem}.{os.getpid()}.tmp{ext}")
-
-
-def _replace(write, path: str) -> None:
-    """Run ``write(tmp_path)``, then move the temporary file onto ``path`` atomically."""
-    tmp = _atomic_path(path)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
-def write_json(path: str, data) -> None:
-    """Write ``data`` as indented JSON atomically (a temporary file, then ``os.replace``)."""
-
-    def write(tmp):
-        with open(tmp, "w") as f:
-            json.dump(data, f, indent=2, sort_keys=True)
-            f.write("\n")
-
-    _replace(write, path)
-
-
-# ---------------------------------------------------------------------------------------------
-# GL backend
-
-
-def _probe_backend(backend: str, timeout: float = 120.0) -> str | None:
-    """None if ``MUJOCO_GL=backend`` renders in a fresh interpreter, else the reason."""
-    env = dict(os.environ, MUJOCO_GL=backend)
-    env.pop("PYOPENGL_PLATFORM", None)  # mujoco sets it to match MUJOCO_GL
-    try:
-        result = subprocess.run(
-            [sys.executable, "-c", _PROBE],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=timeout,
-            check=False,
-        )
-    except subprocess.TimeoutExpired:
-        return f"the probe timed out after {timeout:.0f} s"
-    if result.returncode == 0:
-        return None
-    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
-    return lines[-1] if lines else f"the probe exited with status {result.returncode}"
-
-
-def select_backend() -> tuple[str, dict]:
-    """The OpenGL backend to use: ``MUJOCO_GL`` if set, else the first of egl, osmesa that works.
-
-    Sets ``MUJOCO_GL`` (and clears a conflicting ``PYOPENGL_PLATFORM``) in this
-    process; call it before anything imports mujoco.
-
-    Returns:
-      (backend, {backend: reason it failed} for the probed backends that failed).
-
-    Raises:
-      RuntimeError: neither backend works, naming both and why.
-    """
-    requested = os.environ.get("MUJOCO_GL", "").strip()
-    if requested:
-        return requested, {}
-    if "mujoco" in sys.modules:
-        raise RuntimeError("select_backend() must run before mujoco is imported")
-    failures = {}
-    for backend in BACKENDS:
-        reason = _probe_backend(backend)
-        if reason is None:
-            os.environ["MUJOCO_GL"] = backend
-            os.environ.pop("PYOPENGL_PLATFORM", None)
-            return backend, failures
-        failures[backend] = reason
-    detail = "; ".join(f"MUJOCO_GL={b}: {r}" for b, r in failures.items())
-    raise RuntimeError(
-        f"no headless OpenGL backend works on this machine ({detail}). Install one of them "
-        f"({GL_PACKAGES}), or set MUJOCO_GL to a backend that works."
-    )
+JAX_CACHE = _common.JAX_CACHE
 
 
 # ---------------------------------------------------------------------------------------------
@@ -277,7 +146,7 @@ def simulate_and_render(hand, plan, args, timing):
     camera = make_camera(m, d, hand, args)
     started = time.perf_counter()
     renderer = mujoco.Renderer(m, height=args.height, width=args.width)
-    gl_renderer = _gl_renderer_name(renderer)
+    gl_renderer = gl_renderer_name(renderer)
     timing["renderer_init"] = time.perf_counter() - started
 
     def draw():
@@ -337,113 +206,9 @@ def simulate_and_render(hand, plan, args, timing):
     return frames, frame_times, info
 
 
-def _gl_renderer_name(renderer) -> str | None:
-    """GL_RENDERER of the renderer's context (e.g. 'llvmpipe ...' on a CPU), if readable."""
-    try:
-        renderer._gl_context.make_current()
-        from OpenGL import GL
-
-        name = GL.glGetString(GL.GL_RENDERER)
-        return name.decode() if isinstance(name, bytes) else str(name)
-    except Exception:  # noqa: BLE001 - informational only
-        return None
-
-
-# ---------------------------------------------------------------------------------------------
-# writing images
-
-
-def save_png(path: str, image) -> None:
-    from PIL import Image
-
-    _replace(lambda tmp: Image.fromarray(image).save(tmp, format="PNG"), path)
-
-
-def save_gif(path: str, frames, fps: float) -> None:
-    from PIL import Image
-
-    images = [Image.fromarray(f) for f in frames]
-    duration = max(20, int(round(1000.0 / fps)))  # [ms]; browsers clamp below 20 ms
-
-    def write(tmp):
-        images[0].save(
-            tmp,
-            format="GIF",
-            save_all=True,
-            append_images=images[1:],
-            duration=duration,
-            loop=0,
-            disposal=1,
-        )
-
-    _replace(write, path)
-
-
-def save_mp4(path: str, frames, fps: float) -> str | None:
-    """Write an H.264 MP4 with imageio-ffmpeg; None on success, else why it was skipped."""
-    try:
-        import imageio_ffmpeg
-    except ImportError:
-        return "imageio-ffmpeg is not installed"
-    height, width = frames[0].shape[:2]
-
-    def write(tmp):
-        writer = imageio_ffmpeg.write_frames(
-            tmp,
-            (width, height),
-            fps=fps,
-            codec="libx264",
-            pix_fmt_out="yuv420p",
-            macro_block_size=2,  # yuv420p needs even sizes; odd ones are rescaled
-            quality=7,
-            ffmpeg_log_level="error",
-        )
-        writer.send(None)
-        for frame in frames:
-            writer.send(frame)
-        writer.close()
-
-    try:
-        with warnings.catch_warnings():
-            # ffmpeg runs in a subprocess (fork + exec at once): JAX's fork warning does not apply.
-            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
-            _replace(write, path)
-    except Exception as err:  # noqa: BLE001 - the MP4 is optional
-        return f"imageio-ffmpeg failed: {err}"
-    return None
-
-
 def environment(backend: str, gl_renderer: str | None) -> dict:
-    from importlib import metadata
-
-    import jax
-
-    versions = {}
-    for package in (
-        "lspb-jax",
-        "jax",
-        "jaxlib",
-        "mujoco",
-        "mujoco-mjx",
-        "numpy",
-        "pillow",
-        "PyOpenGL",
-        "imageio-ffmpeg",
-    ):
-        try:
-            versions[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            versions[package] = None
-    return dict(
-        packages=versions,
-        python=sys.version,
-        platform=platform.platform(),
-        machine=platform.machine(),
-        cpu_count=os.cpu_count(),
-        device=f"{jax.devices()[0].platform} ({jax.devices()[0].device_kind})",
-        mujoco_gl=backend,
-        gl_renderer=gl_renderer,
-    )
+    env = _common.environment(_common.PACKAGES + ("pillow", "PyOpenGL", "imageio-ffmpeg"))
+    return dict(env, mujoco_gl=backend, gl_renderer=gl_renderer)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -515,7 +280,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     started = time.perf_counter()
     try:
-        folder = make_results_folder(args.out, args.name)
+        folder = _common.results_folder(args.out, args.name)
     except FileExistsError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -541,8 +306,7 @@ def _run(args, folder: str, started: float) -> int:
     import numpy as np
 
     if args.jax_cache:
-        # The default task's IK (MJX kinematics under jacfwd) takes most of a
-        # cold run to compile; the persistent cache makes later runs fast.
+        # The plan's evaluation compiles once; the persistent cache skips it later.
         jax.config.update("jax_compilation_cache_dir", os.path.abspath(args.jax_cache))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -552,7 +316,7 @@ def _run(args, folder: str, started: float) -> int:
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        hand = mjx_hand.Hand.load(args.model)
+        hand = _common.load_hand(args.model)
         if args.camera != "free":
             model_camera(hand.mj_model, args.camera)  # fail before the slow IK
         if args.lift_height and hand.palm_mocap_id is None:
@@ -572,7 +336,7 @@ def _run(args, folder: str, started: float) -> int:
         durations=task.durations.tolist(),
         accels=task.accels.tolist(),
     )
-    write_json(os.path.join(folder, "config.json"), config)
+    _common.write_json(os.path.join(folder, "config.json"), config)
 
     frames, frame_times, info = simulate_and_render(hand, plan, args, timing)
     playback_fps = 1.0 / info["frame_period"]  # real time
@@ -605,8 +369,8 @@ def _run(args, folder: str, started: float) -> int:
         **info,
     )
     metrics["seconds"] = time.perf_counter() - started
-    write_json(os.path.join(folder, "metrics.json"), metrics)
-    write_json(os.path.join(folder, "env.json"), environment(backend, info["gl_renderer"]))
+    _common.write_json(os.path.join(folder, "metrics.json"), metrics)
+    _common.write_json(os.path.join(folder, "env.json"), environment(backend, info["gl_renderer"]))
     rise = info.get("object_rise")
     print(
         f"{len(frames)} frames {args.width}x{args.height} ({info['gl_renderer'] or backend}); "

@@ -248,6 +248,21 @@ def test_demo_tunes_the_pick_task_and_scores_held_out_objects(tmp_path, capsys):
         assert (tmp_path / "d" / name).stat().st_size > 10_000
 
 
+@pytest.mark.parametrize("name", ["allegro_style", "leap_style"])
+def test_demo_on_a_bare_four_finger_hand(tmp_path, capsys, name):
+    """``--model`` of a hand as its authors ship it (no object, table or mount): the demo puts
+    it in mjx_hand.scene's default scene and tunes its pick task (16 joints and the rise)."""
+    path = os.path.join(os.path.dirname(__file__), "hands", f"{name}.xml")
+    metrics, out = run("demo", "--quick", "--model", path, "--out", str(tmp_path), "--name", "d",
+                       capsys=capsys)  # fmt: skip
+    assert "has no free object: it goes into mjx_hand.scene's default scene" in out
+    assert "71 timing coordinates" in out  # 3 durations + 4 via points x 17 coordinates
+    assert load(tmp_path / "d", "config.json")["model"] == path
+    default, tuned = metrics["rows"]["default"], metrics["rows"]["tuned"]
+    assert default["feasible"] and tuned["feasible"]
+    assert tuned["training_cost"] < default["training_cost"]
+
+
 def test_compare_methods_sampling_methods(tmp_path, capsys):
     """The comparison's sampling side end to end (the default hand's pick task on C MuJoCo;
     its gradient side is mjx_hand.search.gradient_descent, tested in test_pick.py)."""

@@ -93,6 +93,6 @@ def test_existing_folder_is_refused(quick_run):
     result = _run("--quick", "--out", str(folder.parent), "--name", folder.name, timeout=120)
     assert result.returncode != 0
     assert str(folder) in result.stderr
-    assert "already exists" in result.stderr
+    assert f"results folder {folder} exists" in result.stderr
     assert (folder / "grasp.gif").read_bytes() == gif
     assert sorted(p.name for p in folder.iterdir()) == names
