@@ -160,8 +160,9 @@ def test_grasp_gradient_matches_finite_differences_sane_and_isolated(capsys):
 
     - element 0 grasps the cube (contact): central differences in both durations, the two
       ``theta`` entries and the interior via-point coordinate with the largest gradients,
-      to 1.5e-2 (the physics is only piecewise smooth; measured 2026-12-16, XLA -O0:
-      0.49% and 0.91% for the durations, 1e-7 for theta, 5e-8 for the points);
+      to 1.5e-2 (the physics is only piecewise smooth; measured 2026-12-17, XLA -O0, via
+      points from the C MuJoCo IK: 0.49% and 0.91% for the durations, 0.31% for theta,
+      0.17% for the points);
     - element 1 opens the fingers away from the cube (no hand contact): a random direction
       in its ``theta``, to 1e-4;
     - the gradient is finite and of sane size;
