@@ -240,6 +240,18 @@ def pick_setup(args, objects: int, held_out: int):
     return hand, task, objective, mjx_hand.held_out_objects(held_out, seed=args.seed)
 
 
+def mjx_loss(objective):
+    """``(durations, accels) -> (B,)`` total costs through MJX (``Objective.evaluate`` at the
+    objective's via points), for :func:`mjx_hand.search.gradient_descent`."""
+    import jax.numpy as jnp
+
+    def loss(durations, accels):
+        points = jnp.broadcast_to(jnp.asarray(objective.points), accels.shape)
+        return objective.evaluate(durations, accels, points).cost.total
+
+    return loss
+
+
 class UnitForward:
     """``(N, D)`` unit coordinates of a :class:`mjx_hand.search.Space` -> ``(N,)`` total
     costs of ``objective``'s forward calls. Batches are padded to a power of two (at least

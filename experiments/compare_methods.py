@@ -176,18 +176,8 @@ def gradient(args, objective, space, S, budget, ratio, forward):
     """Batched multi-start Adam from the start (plus noise per seed), within the budget."""
     from mjx_hand import search
 
-    rng = np.random.default_rng([args.seed, 17])
-    start = search._logit(space.encode_start())
-    z = start + 0.5 * rng.standard_normal((S, space.dims))
-    z[0] = start  # the first seed starts at the start itself
-    starts = search._sigmoid(z)
-
-    import jax.numpy as jnp
-
-    def loss(durations, accels):
-        points = jnp.broadcast_to(jnp.asarray(objective.points), accels.shape)
-        return objective.evaluate(durations, accels, points).cost.total
-
+    starts = search.perturbed_starts(space, S, seed=args.seed)  # the first at the start itself
+    loss = _common.mjx_loss(objective)
     forward_seconds = None
     if ratio is None:
         forward_seconds = forward_time(objective, space, starts)

@@ -130,21 +130,11 @@ def main(argv=None):
 
 def gradient(args, objective, space):
     """Batched Adam from the task's timing and ``starts - 1`` perturbed starts."""
-    import jax.numpy as jnp
-
     from mjx_hand import search
 
-    rng = np.random.default_rng([args.seed, 17])
-    start = search._logit(space.encode_start())
-    z = start + 0.5 * rng.standard_normal((args.starts, space.dims))
-    z[0] = start
-
-    def loss(durations, accels):
-        points = jnp.broadcast_to(jnp.asarray(objective.points), accels.shape)
-        return objective.evaluate(durations, accels, points).cost.total
-
+    starts = search.perturbed_starts(space, args.starts, seed=args.seed)
     return search.gradient_descent(
-        loss, space, search._sigmoid(z), args.steps, learning_rate=args.learning_rate
+        _common.mjx_loss(objective), space, starts, args.steps, learning_rate=args.learning_rate
     )
 
 

@@ -58,11 +58,7 @@ def to_world(
     targets = jnp.asarray(targets)
     if frame == "world":
         return targets
-    if frame not in ("palm", "object"):
-        raise ValueError(f"frame {frame!r} must be 'world', 'palm' or 'object'")
-    body = hand.palm_body_id if frame == "palm" else hand.object_body_id
-    if body is None:
-        raise ValueError("frame='object' needs a model with a free object body")
+    body = _frame_body(hand, frame)
     with jax.numpy_rank_promotion("allow"):  # MJX relies on implicit rank promotion
         data = mjx.make_data(hand.model).replace(
             qpos=jnp.asarray(hand.qpos0 if qpos is None else qpos)
@@ -71,6 +67,17 @@ def to_world(
     position, rotation = data.xpos[body], data.xmat[body]
     rotated = jnp.einsum("ij,...fj->...fi", rotation, targets)
     return position.reshape((1,) * (rotated.ndim - 1) + (3,)) + rotated
+
+
+def _frame_body(hand: Hand, frame: str) -> int:
+    """The body whose frame ``frame`` ("palm" or "object") names; a ValueError otherwise."""
+    if frame not in ("palm", "object"):
+        raise ValueError(f"frame {frame!r} must be 'world', 'palm' or 'object'")
+    body = hand.palm_body_id if frame == "palm" else hand.object_body_id
+    if body is None:
+        what = "palm" if frame == "palm" else "free object"
+        raise ValueError(f"frame={frame!r} needs a model with a {what} body")
+    return body
 
 
 def solve_ik(
@@ -175,11 +182,7 @@ def _solve_mujoco(hand, targets, frame, q_init, iterations, damping, qpos) -> IK
     base = np.array(hand.qpos0 if qpos is None else qpos, np.float64)
     targets = np.asarray(targets, np.float64)
     if frame != "world":
-        if frame not in ("palm", "object"):
-            raise ValueError(f"frame {frame!r} must be 'world', 'palm' or 'object'")
-        body = hand.palm_body_id if frame == "palm" else hand.object_body_id
-        if body is None:
-            raise ValueError("frame='object' needs a model with a free object body")
+        body = _frame_body(hand, frame)
         d.qpos[:] = base
         mujoco.mj_kinematics(m, d)
         targets = d.xpos[body] + np.einsum("ij,...fj->...fi", d.xmat[body].reshape(3, 3), targets)

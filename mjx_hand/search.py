@@ -280,6 +280,16 @@ def _probe(forward, z, grad, directions, scale, rng) -> np.ndarray:
     return np.where(norms > 0, np.sum(estimate * autodiff, -1) / np.maximum(norms, 1e-30), np.nan)
 
 
+def perturbed_starts(space: Space, count: int, *, spread: float = 0.5, seed: int = 0):
+    """(count, D) unit coordinates: the start (:meth:`Space.encode_start`) first, then
+    ``count - 1`` perturbations of it by ``spread`` standard deviations in ``logit(u)``."""
+    rng = np.random.default_rng([seed, 17])
+    start = _logit(space.encode_start())
+    z = start + spread * rng.standard_normal((count, space.dims))
+    z[0] = start
+    return _sigmoid(z)
+
+
 def bootstrap_median(samples: np.ndarray, *, resamples: int = 2000, level: float = 0.95, seed=0):
     """Median over axis 0 (seeds) and its percentile bootstrap interval: (median, low, high)."""
     samples = np.asarray(samples, float)

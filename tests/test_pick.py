@@ -380,3 +380,19 @@ def test_bootstrap_median_known_answers():
     samples = np.random.default_rng(0).normal(size=(200, 1))
     median, low, high = search.bootstrap_median(samples)
     assert low[0] < median[0] < high[0] and high[0] - low[0] < 0.5 and abs(median[0]) < 0.2
+
+
+def test_perturbed_starts_begin_at_the_start_and_are_seeded():
+    space = search.Space(np.zeros((3, 2)) + np.arange(2), np.array([0.4, 0.3]), "full")
+    starts = search.perturbed_starts(space, 5, seed=3)
+    assert starts.shape == (5, space.dims)
+    np.testing.assert_allclose(starts[0], space.encode_start(), atol=1e-9)
+    assert np.all((starts > 0) & (starts < 1))
+    assert len({tuple(np.round(s, 9)) for s in starts}) == 5  # every start its own
+    np.testing.assert_array_equal(starts, search.perturbed_starts(space, 5, seed=3))
+    assert not np.allclose(starts[1:], search.perturbed_starts(space, 5, seed=4)[1:])
+    # The spread is in logit(u): 0 gives the start five times.
+    np.testing.assert_allclose(
+        search.perturbed_starts(space, 5, spread=0.0), np.tile(space.encode_start(), (5, 1)),
+        atol=1e-9,
+    )  # fmt: skip
