@@ -3,8 +3,8 @@
 Every control tick (period ``ctrl_dt``) takes the reference ``q_ref`` (and
 ``qd_ref``) from the plan through the real-time generator
 (:func:`lspb_jax.realtime_step`), writes it to the position actuators, and runs
-``ctrl_dt / timestep`` physics substeps; ``lax.scan`` over ticks, ``vmap`` over
-the batch, one jit. Outputs are recorded every ``stride`` ticks, so memory is
+``ctrl_dt / timestep`` physics substeps; ``lax.scan`` over ticks outside,
+``vmap`` over the batch inside (``scan(vmap(step))``), one jit. Outputs are recorded every ``stride`` ticks, so memory is
 ``O(ticks / stride)``.
 
 A batch element whose state turns non-finite or whose joint speeds run away is
@@ -170,56 +170,33 @@ def _compiled(hand: Hand, config: control.Config, batched: tuple[int, ...] | Non
     object_body = -1 if hand.object_body_id is None else hand.object_body_id
     J = hand.num_joints
 
-    def one(model, plan, base):
+    # The scans run outside and vmap inside (scan(vmap(step))): every carry is batched
+    # from the start, so JAX batches each scan's body once instead of once more per
+    # carry that vmap finds batched only after a pass (its fixpoint, nested four
+    # scans deep: frames, ticks, substeps, the solver's iterations). The gripper's
+    # float64 grasp-cost value_and_grad (2-core CPU, jax 0.10.2): traced in 46 s
+    # against 66 s with vmap outside, the same values and gradients bitwise.
+    def start(model, plan, base):
         data = mjx.make_data(model)
         qpos = hand.full_qpos(plan.points[0, :J], base)
         data = data.replace(qpos=qpos, ctrl=data.ctrl.at[hand.actuator_ids].set(plan.points[0, :J]))
-        data = physics_forward(model, data)
-        mocap0 = data.mocap_pos
-        state = lspb_jax.realtime_init(plan)
+        return physics_forward(model, data), lspb_jax.realtime_init(plan)
 
-        def tick(carry, index):
-            data, state, diverged = carry
-            time = index * config.ctrl_dt
-            sample, state = advance(plan, state, time)
-            q_ref, qd_ref = sample.q[:J], sample.qd[:J]
-            target = control.actuator_target(q_ref, qd_ref, gains, config.velocity_feedforward)
-            ctrl = data.ctrl.at[hand.actuator_ids].set(target)
-            if config.planned_lift:
-                mocap = mocap0.at[palm_mocap, 2].add(sample.q[J])
-            elif palm_mocap is not None and config.lift_height:
-                mocap = mocap0.at[palm_mocap, 2].add(control.lift(time, config))
-            else:
-                mocap = mocap0
-            # Cotangents that come back non-finite from a diverging step stop here.
-            new = _finite_cotangent(data.replace(ctrl=ctrl, mocap_pos=mocap))
+    def reference(plan, state, ctrl, mocap0, time):
+        sample, state = advance(plan, state, time)
+        q_ref, qd_ref = sample.q[:J], sample.qd[:J]
+        target = control.actuator_target(q_ref, qd_ref, gains, config.velocity_feedforward)
+        ctrl = ctrl.at[hand.actuator_ids].set(target)
+        if config.planned_lift:
+            mocap = mocap0.at[palm_mocap, 2].add(sample.q[J])
+        elif palm_mocap is not None and config.lift_height:
+            mocap = mocap0.at[palm_mocap, 2].add(control.lift(time, config))
+        else:
+            mocap = mocap0
+        return ctrl, mocap, state, q_ref
 
-            def physics(d, _):
-                return physics_step(model, d), None
-
-            new, _ = jax.lax.scan(physics, new, None, length=config.substeps)
-            bad = ~(jnp.all(jnp.isfinite(new.qpos)) & jnp.all(jnp.isfinite(new.qvel)))
-            bad = bad | (jnp.max(jnp.abs(new.qvel)) > config.max_speed)
-            diverged = diverged | bad
-            # Freeze a diverged element at its last good state; cut its gradient.
-            data = jax.tree.map(
-                lambda n, o: jnp.where(diverged, jax.lax.stop_gradient(o), n), new, data
-            )
-            return (data, state, diverged), q_ref
-
-        def frame(carry, indices):
-            carry, q_ref = jax.lax.scan(tick, carry, indices)
-            data = carry[0]
-            return carry, _record(
-                hand, model, data, q_ref[-1], fingertip_bodies, object_body, object_qpos
-            )
-
-        if config.remat:
-            frame = jax.checkpoint(frame)
-        indices = jnp.arange(config.num_ticks).reshape(-1, config.stride)
-        carry = (data, state, jnp.zeros((), bool))
-        (data, state, diverged), records = jax.lax.scan(frame, carry, indices)
-        return (*records, diverged)
+    def record(model, data, q_ref):
+        return _record(hand, model, data, q_ref, fingertip_bodies, object_body, object_qpos)
 
     def run(model, plan, base):
         time = (jnp.arange(config.num_ticks // config.stride) + 1) * config.stride * config.ctrl_dt
@@ -227,7 +204,47 @@ def _compiled(hand: Hand, config: control.Config, batched: tuple[int, ...] | Non
             axes = (None, 0, None)
         else:
             axes = (model_axes(model, batched), 0, 0)
-        return (time, *jax.vmap(one, in_axes=axes)(model, plan, base))
+        model_axis = axes[0]
+        data, state = jax.vmap(start, in_axes=axes)(model, plan, base)
+        mocap0 = data.mocap_pos
+        references = jax.vmap(reference, in_axes=(0, 0, 0, 0, None))
+        physics_step_batch = jax.vmap(physics_step, in_axes=(model_axis, 0))
+        records = jax.vmap(record, in_axes=(model_axis, 0, 0))
+
+        def physics(d, _):
+            return physics_step_batch(model, d), None
+
+        def tick(carry, index):
+            data, state, diverged = carry
+            ctrl, mocap, state, q_ref = references(
+                plan, state, data.ctrl, mocap0, index * config.ctrl_dt
+            )
+            # Cotangents that come back non-finite from a diverging step stop here.
+            new = _finite_cotangent(data.replace(ctrl=ctrl, mocap_pos=mocap))
+            new, _ = jax.lax.scan(physics, new, None, length=config.substeps)
+            finite = jnp.all(jnp.isfinite(new.qpos), -1) & jnp.all(jnp.isfinite(new.qvel), -1)
+            diverged = diverged | ~finite | (jnp.max(jnp.abs(new.qvel), -1) > config.max_speed)
+            # Freeze a diverged element at its last good state; cut its gradient.
+            data = jax.tree.map(
+                lambda n, o: jnp.where(
+                    diverged.reshape(-1, *(1,) * (n.ndim - 1)), jax.lax.stop_gradient(o), n
+                ),
+                new,
+                data,
+            )
+            return (data, state, diverged), q_ref
+
+        def frame(carry, indices):
+            carry, q_ref = jax.lax.scan(tick, carry, indices)
+            return carry, records(model, carry[0], q_ref[-1])
+
+        if config.remat:
+            frame = jax.checkpoint(frame)
+        indices = jnp.arange(config.num_ticks).reshape(-1, config.stride)
+        carry = (data, state, jnp.zeros(plan.duration.shape, bool))
+        (data, state, diverged), out = jax.lax.scan(frame, carry, indices)
+        # (K, B, ...) frames first from the scan -> (B, K, ...)
+        return (time, *(jnp.swapaxes(x, 0, 1) for x in out), diverged)
 
     return jax.jit(run)
 

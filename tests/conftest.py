@@ -79,10 +79,16 @@ def pytest_configure(config):
     - One persistent compilation cache per test session (a fresh folder), so a
       program compiled by one process (the gripper's IK, a rollout) is loaded,
       not compiled again, by the next; it is deleted with the session's tmp.
-    - XLA's CPU backend at optimization level 0: MJX programs compile about 20%
-      faster (tests/test_hand.py: 261 -> 207 s on a 2-core CPU), and the tests'
-      batches are small enough that run time does not matter. LSPB_TEST_XLA_OPT
-      overrides it (e.g. 2, XLA's default).
+    - XLA's CPU backend set to compile fast, since the tests' batches are small
+      enough that run time does not matter:
+      - optimization level 0: MJX programs compile about 20% faster
+        (tests/test_hand.py: 261 -> 207 s on a 2-core CPU); LSPB_TEST_XLA_OPT
+        overrides it (e.g. 2, XLA's default);
+      - the older elemental emitters instead of the fusion emitters, and LLVM
+        without its expensive passes: the gripper's float64 grasp-cost rollout
+        (tests/test_differentiable.py) compiled in 19 s against 33 s, its
+        value_and_grad in 121 s against 184 s (2-core CPU, jax 0.10.2, idle).
+      Flags already in XLA_FLAGS are left as they are.
     """
     if "JAX_COMPILATION_CACHE_DIR" not in os.environ and not hasattr(config, "workerinput"):
         import tempfile
@@ -90,10 +96,16 @@ def pytest_configure(config):
         os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="lspb-jax-cache-")
         config._lspb_cache_dir = os.environ["JAX_COMPILATION_CACHE_DIR"]
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "2")
-    level = os.environ.get("LSPB_TEST_XLA_OPT", "0")
+    fast_compile = {
+        "xla_backend_optimization_level": os.environ.get("LSPB_TEST_XLA_OPT", "0"),
+        "xla_cpu_use_fusion_emitters": "false",
+        "xla_llvm_disable_expensive_passes": "true",
+    }
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_backend_optimization_level" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level={level}".strip()
+    for name, value in fast_compile.items():
+        if name not in flags:
+            flags = f"{flags} --{name}={value}".strip()
+    os.environ["XLA_FLAGS"] = flags
     jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
 
