@@ -60,13 +60,31 @@ def to_world(
         return targets
     body = _frame_body(hand, frame)
     with jax.numpy_rank_promotion("allow"):  # MJX relies on implicit rank promotion
-        data = mjx.make_data(hand.model).replace(
-            qpos=jnp.asarray(hand.qpos0 if qpos is None else qpos)
+        position, rotation = _body_pose(hand, body)(
+            hand.model, jnp.asarray(hand.qpos0 if qpos is None else qpos)
         )
-        data = mjx.kinematics(hand.model, data)
-    position, rotation = data.xpos[body], data.xmat[body]
     rotated = jnp.einsum("ij,...fj->...fi", rotation, targets)
     return position.reshape((1,) * (rotated.ndim - 1) + (3,)) + rotated
+
+
+def _model_device(hand: Hand):
+    """The device the hand's MJX model lives on (JAX's default if none is placed)."""
+    for leaf in jax.tree.leaves(hand.model):
+        if isinstance(leaf, jax.Array) and not isinstance(leaf, jax.core.Tracer):
+            return next(iter(leaf.devices()))
+    return jax.devices()[0]
+
+
+@functools.lru_cache(maxsize=32)
+def _body_pose(hand: Hand, body: int):
+    """Jitted (model, qpos) -> the body's world position (3,) and rotation (3, 3). Jitted:
+    MJX's kinematics run op by op took 22 s on the default hand (2-core CPU), this about 2."""
+
+    def pose(model, qpos):
+        data = mjx.kinematics(model, mjx.make_data(model).replace(qpos=qpos))
+        return data.xpos[body], data.xmat[body]
+
+    return jax.jit(pose)
 
 
 def _frame_body(hand: Hand, frame: str) -> int:
@@ -127,13 +145,21 @@ def solve_ik(
         jnp.asarray(q_init, targets.dtype), (*targets.shape[:-2], hand.num_joints)
     )
     solve = _solver(hand, iterations)
+    # All on the model's device, committed: jit compiles again for arguments that are
+    # committed (as to_world's result is) where the last call's were not.
+    device = _model_device(hand)
     with jax.numpy_rank_promotion("allow"):  # MJX relies on implicit rank promotion
         flat = solve(
             hand.model,
-            targets.reshape(-1, *targets.shape[-2:]),
-            q_init.reshape(-1, hand.num_joints),
-            base,
-            jnp.asarray(damping, targets.dtype),
+            *jax.device_put(
+                (
+                    targets.reshape(-1, *targets.shape[-2:]),
+                    q_init.reshape(-1, hand.num_joints),
+                    base,
+                    jnp.asarray(damping, targets.dtype),
+                ),
+                device,
+            ),
         )
     batch = targets.shape[:-2]
     return IKResult(*(x.reshape(*batch, *x.shape[1:]) for x in flat))

@@ -156,7 +156,9 @@ def test_rollout_matches_cpu_mujoco(hand, grasp):
 
 
 def test_ik_reaches_targets_on_the_object(hand):
-    """Two target sets, 100 iterations: the program default_task compiles."""
+    """Two target sets, 100 iterations, in the world's and the object's frame: both solves
+    run one compiled MJX program (the object frame's targets, committed to the device by
+    to_world, once made jit compile it again: 23 s)."""
     rng = np.random.default_rng(1)
     lower, upper = hand.joint_ranges[:, 0], hand.joint_ranges[:, 1]
     q_true = rng.uniform(lower * 0.5, upper * 0.5 + 0.2 * (upper > 1), (2, 12)).clip(lower, upper)
@@ -181,6 +183,7 @@ def test_ik_reaches_targets_on_the_object(hand):
     local = np.einsum("ji,bfj->bfi", rotation, targets - position)
     again = mjx_hand.solve_ik(hand, local, frame="object", iterations=100)
     assert np.all(np.asarray(again.residual) < 1e-3)
+    assert mjx_hand.ik._solver(hand, 100)._cache_size() == 1
     # C MuJoCo's iterations (what default_task uses): the same targets reached, and the same
     # angles as MJX's float32 solve, from the same start.
     for frame, goal in (("world", targets), ("object", local)):
