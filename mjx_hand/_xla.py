@@ -31,15 +31,6 @@ import warnings
 
 FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
 
-# XLA CPU set to compile fast rather than to run fast, for small programs whose run
-# time is negligible (the C MuJoCo backend's plans, references and cost): 2.0 -> 0.5 s
-# of compiling in a cold 64-setting sweep of the default hand (2-core CPU, jax 0.10.2).
-_FAST_COMPILE_CPU = {
-    "xla_backend_optimization_level": 0,
-    "xla_cpu_use_fusion_emitters": False,
-    "xla_llvm_disable_expensive_passes": True,
-}
-
 
 def apply() -> bool:
     """Turn the CPU concurrency-optimized scheduler off; True if the setting will hold."""
@@ -57,14 +48,6 @@ def apply() -> bool:
         )
         return False
     return True
-
-
-def fast_compile_options() -> dict | None:
-    """``jax.jit``'s ``compiler_options`` for a small program when JAX runs on a CPU, else
-    None (XLA's defaults)."""
-    import jax
-
-    return dict(_FAST_COMPILE_CPU) if jax.default_backend() == "cpu" else None
 
 
 def _backend_started() -> bool:

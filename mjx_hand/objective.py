@@ -44,7 +44,6 @@ import mujoco
 import numpy as np
 
 import lspb_jax
-from mjx_hand import _xla
 from mjx_hand.backend import resolve_backend
 from mjx_hand.control import make_config, tick_times
 from mjx_hand.cost import DEFAULT_WEIGHTS, SDF_SHAPES, TERMS, Cost, grasp_cost
@@ -227,11 +226,11 @@ class Objective:
             durations, jnp.asarray(accels), jnp.asarray(points)
         )
 
-    def _jit(self, key: str, fn, compiler_options: dict | None = None):
+    def _jit(self, key: str, fn):
         # One jitted function per objective and use (the objective is static: hashed by identity).
         key = "_fn_" + key
         if key not in self.__dict__:
-            object.__setattr__(self, key, jax.jit(fn, compiler_options=compiler_options))
+            object.__setattr__(self, key, jax.jit(fn))
         return self.__dict__[key]
 
     def _rollout_options(self) -> dict:
@@ -265,8 +264,7 @@ class Objective:
         """A forward batch on C MuJoCo: plan, reference and score in two jitted programs,
         simulate in ``mujoco.rollout``."""
         objects = self._variants_for(durations.shape[:-1])
-        fast = _xla.fast_compile_options()  # small programs next to the physics
-        planned, feasible, reference = self._jit("plan_reference", self._plan_reference, fast)(
+        planned, feasible, reference = self._jit("plan_reference", self._plan_reference)(
             durations, accels, points
         )
         reference = tuple(np.repeat(np.asarray(r), self.num_variants, axis=0) for r in reference)
@@ -280,7 +278,7 @@ class Objective:
         out = out._replace(
             **{f: np.asarray(getattr(out, f), dtype) for f in out._fields if f != "diverged"}
         )
-        return self._jit("score", self._score, fast)(planned, feasible, out)
+        return self._jit("score", self._score)(planned, feasible, out)
 
     def _plan(self, durations, accels, points):
         planned = lspb_jax.plan(points, durations, accels)
