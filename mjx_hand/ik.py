@@ -78,7 +78,8 @@ def _model_device(hand: Hand):
 @functools.lru_cache(maxsize=32)
 def _body_pose(hand: Hand, body: int):
     """Jitted (model, qpos) -> the body's world position (3,) and rotation (3, 3). Jitted:
-    MJX's kinematics run op by op took 22 s on the default hand (2-core CPU), this about 2."""
+    MJX's kinematics run op by op took 22 s on the default hand (2-core CPU); this compiles
+    in about 4 s once."""
 
     def pose(model, qpos):
         data = mjx.kinematics(model, mjx.make_data(model).replace(qpos=qpos))

@@ -4,8 +4,8 @@ Every control tick (period ``ctrl_dt``) takes the reference ``q_ref`` (and
 ``qd_ref``) from the plan through the real-time generator
 (:func:`lspb_jax.realtime_step`), writes it to the position actuators, and runs
 ``ctrl_dt / timestep`` physics substeps; ``lax.scan`` over ticks outside,
-``vmap`` over the batch inside (``scan(vmap(step))``), one jit. Outputs are recorded every ``stride`` ticks, so memory is
-``O(ticks / stride)``.
+``vmap`` over the batch inside (``scan(vmap(step))``), one jit. Outputs are
+recorded every ``stride`` ticks, so memory is ``O(ticks / stride)``.
 
 A batch element whose state turns non-finite or whose joint speeds run away is
 *diverged*: from then on its state is frozen at the last good one (the other
