@@ -220,6 +220,11 @@ def _hand_and_task(model, durations):
 PICK_WEIGHTS = {"reach": 1e4}
 """The pick task's cost weights over the defaults: the reach term on (the rest as
 mjx_hand.DEFAULT_WEIGHTS)."""
+PICK_DIVERGED_PENALTY = 20.0
+"""The pick task's cost of a diverged rollout (in practice an object squeezed out of the
+fingers and flung faster than the rollout's ``max_speed``): about two dropped objects'
+cost, instead of the default 1e3, so one such event among the training objects does not
+outweigh all the others (BENCHMARKS.md section 13)."""
 
 
 def pick_setup(args, objects: int, held_out: int):
@@ -233,7 +238,8 @@ def pick_setup(args, objects: int, held_out: int):
     )
     objective = mjx_hand.Objective.create(
         hand, task, planned_lift=True, objects=mjx_hand.sample_objects(objects, seed=args.seed),
-        smooth=True, weights=PICK_WEIGHTS, backend=args.backend,
+        smooth=True, weights=PICK_WEIGHTS, diverged_penalty=PICK_DIVERGED_PENALTY,
+        backend=args.backend,
         max_duration=1.5 * float(np.sum(task.durations)),
         **({} if args.hold is None else {"hold": args.hold}),
     )  # fmt: skip
@@ -263,12 +269,24 @@ class UnitForward:
         self.objective, self.space = objective, space
         self._decode = jax.jit(space.decode)
 
+    DECODE_CHUNK = 8
+
     def decode(self, u):
-        """(N, D) -> (durations, accels) as NumPy arrays."""
+        """(N, D) -> (durations, accels) as NumPy arrays, decoded in padded chunks of
+        ``DECODE_CHUNK`` rows: one program shape, so a row decodes to the same bits in any
+        batch (XLA's CPU code rounds differently for different batch sizes, by up to 8e-6
+        here, and the pick task's cost can jump on such a change)."""
         import jax
         import jax.numpy as jnp
 
-        return jax.device_get(self._decode(jnp.asarray(u, jnp.float32)))
+        u = np.asarray(u, np.float32)
+        count, chunk = len(u), self.DECODE_CHUNK
+        padded = np.concatenate([u, np.repeat(u[:1], -count % chunk, 0)])
+        parts = [
+            jax.device_get(self._decode(jnp.asarray(padded[i : i + chunk])))
+            for i in range(0, len(padded), chunk)
+        ]
+        return tuple(np.concatenate(x)[:count] for x in zip(*parts, strict=True))
 
     def settings(self, durations, accels):
         """The :class:`mjx_hand.Evaluation` of plan settings (N, n-1), (N, n, J), padded."""

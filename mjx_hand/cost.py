@@ -15,7 +15,10 @@ Terms, each a non-negative scalar per batch element (``...``):
   presses within the band.
 - ``hold``: squared drift [m^2] of the object relative to the palm between the
   end of the plan and the end of the rollout (after the lift), beyond
-  ``hold_tolerance``: the object stays in the hand.
+  ``hold_tolerance``: the object stays in the hand. With ``hold_scale`` ``s``
+  it is bounded: ``s^2 x / (s^2 + x)`` of the squared drift ``x``, about ``x``
+  below ``s`` and at most ``s^2``, so a dropped object costs about the same
+  wherever it lands (where it lands is chaotic: BENCHMARKS.md section 13).
 - ``tracking``: mean squared tracking error [rad^2] over the rollout.
 - ``effort``: mean sum of squared actuator forces over the rollout.
 - ``duration``: the plan's total duration [s].
@@ -32,7 +35,8 @@ to it, and ``hold`` has a dead zone. With ``smooth=True`` every one of these
 has a gradient wherever the optimizer stands: arrival values are a Gaussian
 average over frames (width ``window``, default one frame interval) around
 ``arrival_time``, the approach a logistic window ending there, and ``hold``
-the squared drift without a dead zone.
+the squared drift without a dead zone, bounded at ``hold_scale`` (default
+2 cm; without ``smooth`` the default is unbounded).
 
 ``total = sum(weights[name] * term)``. A diverged element costs
 ``diverged_penalty`` with zero gradient. ``Cost.drift`` is the unsmoothed
@@ -62,7 +66,9 @@ DEFAULT_WEIGHTS = {
     "duration": 0.1,
     "reach": 0.0,
 }
-
+SMOOTH_HOLD_SCALE = 0.02
+"""The smooth cost's default ``hold_scale`` [m]: four times the 5 mm drift that still counts
+as held, so ``hold`` is nearly the squared drift for any object that stays in the hand."""
 
 SDF_SHAPES = (
     int(mujoco.mjtGeom.mjGEOM_SPHERE),
@@ -92,6 +98,7 @@ def grasp_cost(
     force_scale: float = 0.25,
     rotation_scale: float = 0.02,
     hold_tolerance: float = 0.005,
+    hold_scale: float | None = None,
     diverged_penalty: float = 1e3,
     arrival_time: ArrayLike | None = None,
     smooth: bool = False,
@@ -111,6 +118,8 @@ def grasp_cost(
       force_low, force_high, force_scale: the contact force band [N].
       rotation_scale: metres per radian of object rotation in ``disturbance``.
       hold_tolerance: object drift allowed during the hold [m].
+      hold_scale: the drift [m] at which ``hold`` saturates (module doc); default
+        ``SMOOTH_HOLD_SCALE`` with ``smooth``, else unbounded; ``inf``: unbounded.
       diverged_penalty: the cost of a diverged element.
       arrival_time: (...) when the fingertips should be at their targets [s]
         (default ``plan.duration``).
@@ -175,6 +184,13 @@ def grasp_cost(
     squared = jnp.sum(jnp.square(change), axis=-1)
     drift = jnp.sqrt(squared + 1e-12)  # finite gradient at 0
     hold = squared if smooth else jnp.square(jax.nn.relu(drift - hold_tolerance))
+    if hold_scale is None and smooth:
+        hold_scale = SMOOTH_HOLD_SCALE
+    if hold_scale is not None and hold_scale != float("inf"):
+        if not hold_scale > 0:
+            raise ValueError(f"hold_scale must be > 0 [m] (or inf); got {hold_scale}")
+        bound = float(hold_scale) ** 2
+        hold = bound * hold / (bound + hold)
 
     if object_shape is None or object_size is None:
         reach = jnp.zeros_like(plan.duration)

@@ -302,6 +302,52 @@ def test_reach_and_hold_have_a_gradient_where_the_old_terms_have_none():
         assert np.linalg.norm(np.asarray(g_smooth)) > 0
 
 
+def test_smooth_hold_is_bounded_at_its_scale_and_the_old_hold_unchanged():
+    """Known answers of the bounded hold ``s^2 x / (s^2 + x)`` of the squared drift ``x``:
+    about ``x`` for small drift, ``s^2 / 2`` at ``d = s``, below ``s^2`` and increasing beyond,
+    with a gradient at every drift; unbounded with ``inf``; the dead-zone hold as before."""
+    rng = np.random.default_rng(5)
+    with x64_enabled():
+        out = jax.tree.map(jnp.asarray, _synthetic(rng, B=1))
+        planned = lspb_jax.plan(
+            jnp.zeros((1, 2, 2)), jnp.full((1, 1), 0.3), jnp.full((1, 2, 2), 10.0)
+        )
+        still = jnp.broadcast_to(out.object_pos[:, :1], out.object_pos.shape)
+        out = out._replace(object_pos=still, palm_pos=jnp.zeros_like(still))
+        direction = np.array([0.6, 0.0, -0.8])
+        arrival = out.time[0][None]  # with a 1 us window: exactly frame 0
+
+        def hold(d, smooth=True, **options):
+            moved = still.at[:, -1].add(d * jnp.asarray(direction))
+            return cost_module.grasp_cost(
+                planned, out._replace(object_pos=moved), jnp.zeros((1, 3, 3)),
+                arrival_time=arrival, window=1e-6, smooth=smooth, **options,
+            ).terms["hold"][0]  # fmt: skip
+
+        s = cost_module.SMOOTH_HOLD_SCALE
+        assert float(hold(1e-4)) == pytest.approx(1e-8, rel=1e-4)
+        assert float(hold(s)) == pytest.approx(s**2 / 2, rel=1e-9)
+        assert float(hold(0.03, hold_scale=0.01)) == pytest.approx(1e-4 * 9 / 10, rel=1e-9)
+        drifts = np.sort(rng.uniform(0.0, 2.0, 50))
+        values = np.array([float(hold(d)) for d in drifts])
+        assert np.all(np.diff(values) > 0) and np.all(values < s**2)
+        assert values[-1] > 0.999 * s**2  # a metre away: the bound, wherever it lands
+        for d in (0.003, 0.05, 0.5):  # no dead zone, no flat tail
+            g = float(jax.grad(hold)(d))
+            fd = (float(hold(d + 1e-7)) - float(hold(d - 1e-7))) / 2e-7
+            assert g > 0 and g == pytest.approx(fd, rel=1e-6), d
+        assert float(hold(0.5, hold_scale=float("inf"))) == pytest.approx(0.25, rel=1e-9)
+        # Without smooth: the dead zone, unbounded by default, bounded when asked.
+        assert float(hold(0.004, smooth=False)) == 0.0
+        assert float(hold(0.5, smooth=False)) == pytest.approx(0.495**2, rel=1e-9)
+        assert float(hold(0.015, smooth=False, hold_scale=0.01)) == pytest.approx(
+            1e-4 * 1e-4 / 2e-4, rel=1e-9
+        )
+        for bad in (0.0, -0.01):
+            with pytest.raises(ValueError, match=r"hold_scale must be > 0 \[m\]"):
+                hold(0.01, hold_scale=bad)
+
+
 # ---------------------------------------------------------------- the search space and methods
 
 
