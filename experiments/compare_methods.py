@@ -52,6 +52,8 @@ def main(argv=None):
     p.add_argument("--population", type=int, default=8, help="CEM samples per generation")
     p.add_argument("--starts", type=int, default=1, help="gradient starts per seed")
     p.add_argument("--learning-rate", type=float, default=0.3)
+    p.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam",
+                   help="the gradient method's optimizer (lbfgs: per element, with a line search)")  # fmt: skip
     p.add_argument("--ratio", type=float, default=None,
                    help="FRE of one gradient step per start and object (default: measured here)")  # fmt: skip
     p.add_argument("--reference", type=int, default=None,
@@ -85,6 +87,7 @@ def run(args, folder):
     metrics = {
         "budget_settings_per_seed": budget, "objects": count, "held_out": held_count,
         "seeds": args.seeds, "weights": objective.weights, "regimes": {},
+        "gradient_optimizer": args.optimizer,
         "device": str(jax.devices()[0].device_kind),
     }  # fmt: skip
     arrays = {}
@@ -173,7 +176,8 @@ def best_known(forward, space, settings, args) -> dict:
 
 
 def gradient(args, objective, space, S, budget, ratio, forward):
-    """Batched multi-start Adam from the start (plus noise per seed), within the budget."""
+    """Batched multi-start Adam or L-BFGS (``--optimizer``) from the start (plus noise per seed),
+    within the budget."""
     from mjx_hand import search
 
     starts = search.perturbed_starts(space, S, seed=args.seed)  # the first at the start itself
@@ -187,7 +191,7 @@ def gradient(args, objective, space, S, budget, ratio, forward):
     result = search.gradient_descent(
         loss, space, starts, steps, learning_rate=args.learning_rate, rollouts_per_step=ratio,
         directions=args.directions, forward=forward if args.directions else None,
-        forward_seconds=forward_seconds, budget=budget / args.starts,
+        forward_seconds=forward_seconds, budget=budget / args.starts, method=args.optimizer,
     )  # fmt: skip
     ratio = result.rollouts_per_evaluation
     print(f"gradient: {result.best.shape[1]} steps of {S} starts; a step costs {ratio:.2f} forward "

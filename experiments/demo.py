@@ -44,6 +44,8 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=8, help="gradient steps (--method gradient)")
     p.add_argument("--starts", type=int, default=4, help="gradient starts (--method gradient)")
     p.add_argument("--learning-rate", type=float, default=0.3)
+    p.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam",
+                   help="--method gradient's optimizer (lbfgs: per element, with a line search)")  # fmt: skip
     p.add_argument("--objects", type=int, default=None, help="training objects (default 8; 2)")
     p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 64; 8)")
     args = p.parse_args(argv)
@@ -129,12 +131,17 @@ def main(argv=None):
 
 
 def gradient(args, objective, space):
-    """Batched Adam from the task's timing and ``starts - 1`` perturbed starts."""
+    """Batched Adam or L-BFGS from the task's timing and ``starts - 1`` perturbed starts."""
     from mjx_hand import search
 
     starts = search.perturbed_starts(space, args.starts, seed=args.seed)
     return search.gradient_descent(
-        _common.mjx_loss(objective), space, starts, args.steps, learning_rate=args.learning_rate
+        _common.mjx_loss(objective),
+        space,
+        starts,
+        args.steps,
+        learning_rate=args.learning_rate,
+        method=args.optimizer,
     )
 
 

@@ -11,8 +11,8 @@ the same set:
   :func:`lspb_jax.accels_from_params`, log-uniform in ``accel_range``;
 - ``"2d"``: one time scale for every segment and one factor for every blend.
 
-:func:`gradient_descent` runs batched multi-start Adam on ``logit(u)`` (each
-element on its own: per-element clipping and its own step), one jitted
+:func:`gradient_descent` runs batched multi-start Adam or L-BFGS on ``logit(u)``
+(each element on its own: per-element clipping and its own step), one jitted
 ``value_and_grad`` program for all steps. :func:`random_search`,
 :func:`cross_entropy` and :func:`grid` sample the box. Each method returns the
 best-so-far curve per seed against rollouts; :func:`bootstrap_median` gives the
@@ -193,14 +193,28 @@ def gradient_descent(
     loss, space: Space, starts: np.ndarray, steps: int, *, learning_rate: float = 0.3,
     clip_norm: float = 1.0, rollouts_per_step: float | None = 1.0, directions: int = 0,
     forward=None, probe_every: int = 4, seed: int = 0, forward_seconds: float | None = None,
-    budget: float | None = None,
+    budget: float | None = None, method: str = "adam", memory_size: int = 10,
+    linesearch_steps: int = 8,
 ):  # fmt: skip
-    """Batched multi-start Adam on ``z = logit(u)``, from ``starts (S, D)`` unit coordinates.
+    """Batched multi-start Adam or L-BFGS on ``z = logit(u)``, from ``starts (S, D)`` unit
+    coordinates.
 
     ``loss(durations, accels) -> (S,) totals`` is differentiated (one jitted
-    ``value_and_grad`` over the batch: each element's gradient is its own, and
-    :func:`mjx_hand.tune.clip_per_element` clips each on its own). The
-    learning rate follows a cosine decay to 10% over ``steps``.
+    ``value_and_grad`` over the batch: each element's gradient is its own). The
+    learning rate follows a cosine decay to 10% over ``steps``. ``method``:
+
+    - ``"adam"``: :func:`mjx_hand.tune.clip_per_element` clips each element's
+      gradient on its own, then Adam;
+    - ``"lbfgs"``: optax's L-BFGS per element, through ``jax.vmap``, so each
+      element keeps its own curvature pairs and line search: the direction
+      (``optax.scale_by_lbfgs``, the last ``memory_size`` steps), clipped to norm
+      ``clip_norm`` (clipping the gradient instead would corrupt the pairs), then
+      optax's zoom line search (at most ``linesearch_steps`` evaluations, each a
+      ``value_and_grad`` of the element's loss inside the step; the learning
+      rate is not used). A step therefore costs up to ``1 + linesearch_steps``
+      gradient evaluations, which the measured ``rollouts_per_step`` counts.
+      Without the line search L-BFGS climbed on ``logit(u)``, where the
+      sigmoid's curvature turns the pairs' ``s.y`` negative.
     ``rollouts_per_step``: forward evaluations one element's step costs; None:
     measured, the median step time over ``forward_seconds`` (the time of a
     forward pass of the batch on the same device), and then the run stops
@@ -214,7 +228,17 @@ def gradient_descent(
     """
     S, D = starts.shape
     schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.1)
-    optimizer = optax.chain(clip_per_element(clip_norm), optax.adam(schedule))
+    if method == "adam":
+        optimizer = optax.chain(clip_per_element(clip_norm), optax.adam(schedule))
+    elif method == "lbfgs":
+        optimizer = optax.chain(
+            optax.scale_by_lbfgs(memory_size=memory_size),
+            optax.clip_by_global_norm(clip_norm),
+            optax.scale(-1.0),  # the descent direction, as optax.lbfgs has it
+            optax.scale_by_zoom_linesearch(max_linesearch_steps=linesearch_steps),
+        )
+    else:
+        raise ValueError(f"method must be 'adam' or 'lbfgs'; got {method!r}")
 
     def objective(z):
         return loss(*space.decode(jax.nn.sigmoid(z)))
@@ -223,16 +247,28 @@ def gradient_descent(
         values = objective(z)
         return jnp.sum(values), values
 
+    def element_value(z_row):  # one element's loss, for its line search
+        return objective(z_row[None])[0]
+
+    def update(grad, state, z, values):
+        if method == "adam":
+            return optimizer.update(grad, state, z)
+
+        def one(g, s, p, v):
+            return optimizer.update(g, s, p, value=v, grad=g, value_fn=element_value)
+
+        return jax.vmap(one)(grad, state, z, values)  # each element on its own
+
     @jax.jit
     def step(z, state):
         (_, values), grad = jax.value_and_grad(total, has_aux=True)(z)
         bad = ~jnp.isfinite(grad)
         grad = jnp.where(bad, 0.0, grad)
-        updates, state = optimizer.update(grad, state, z)
+        updates, state = update(grad, state, z, values)
         return optax.apply_updates(z, updates), state, values, grad, jnp.sum(bad, axis=-1)
 
     z = jnp.asarray(_logit(starts), jnp.float32)
-    state = optimizer.init(z)
+    state = optimizer.init(z) if method == "adam" else jax.vmap(optimizer.init)(z)
     compile_clock = time.perf_counter()
     step = step.lower(z, state).compile()
     compile_seconds = time.perf_counter() - compile_clock

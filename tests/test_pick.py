@@ -5,6 +5,8 @@ the float64 NumPy LSPB (tests/reference.py) for the planned lift, NumPy
 signed distances, and float64 central differences for the new cost terms.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -415,6 +417,36 @@ def test_gradient_descent_converges_each_start_on_its_own():
     durations = np.asarray(space.decode(result.best_u)[0])
     np.testing.assert_allclose(durations, 0.4, atol=1e-2)
     assert result.extra["zeroed"].sum() == 0
+
+
+def test_lbfgs_converges_each_start_on_its_own_state():
+    """L-BFGS per element: on an ill-conditioned bowl each start converges, and a start's
+    iterates are the same alone as in a batch (its curvature pairs are its own; a shared
+    L-BFGS would mix every start's gradients into one direction)."""
+    space = search.Space(
+        np.zeros((3, 1)) + np.array([[0.0], [1.0], [2.0]]), np.array([0.5, 0.5]), "full"
+    )
+    weight = jnp.asarray([[1.0, 30.0]])  # the two durations, condition 30
+
+    def loss(durations, accels):
+        return jnp.sum(weight * jnp.square(durations - 0.4), -1) + 1e-3 * jnp.sum(
+            jnp.square(jnp.log(accels)), (-2, -1)
+        )
+
+    starts = np.array(
+        [[0.9, 0.8, 0.5, 0.5, 0.5], [0.1, 0.2, 0.3, 0.6, 0.5], [0.7, 0.1, 0.5, 0.2, 0.9]]
+    )
+    run = functools.partial(search.gradient_descent, loss, space, steps=40, method="lbfgs")
+    batch = run(starts)
+    start_values = np.asarray(loss(*space.decode(starts)))
+    assert np.all(batch.best[:, -1] < 0.2 * start_values)
+    np.testing.assert_allclose(np.asarray(space.decode(batch.best_u)[0]), 0.4, atol=5e-2)
+    alone = run(starts[:1])
+    # The same iterates (float32 rounding differs by batch size and grows once converged).
+    np.testing.assert_allclose(alone.best[0, :20], batch.best[0, :20], rtol=1e-5)
+    np.testing.assert_allclose(alone.best[0, -1], batch.best[0, -1], rtol=2e-2)
+    with pytest.raises(ValueError, match=r"method must be 'adam' or 'lbfgs'; got 'sgd'"):
+        search.gradient_descent(loss, space, starts, 2, method="sgd")
 
 
 def test_bootstrap_median_known_answers():
