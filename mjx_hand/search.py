@@ -205,9 +205,9 @@ def gradient_descent(
 
     - ``"adam"``: :func:`mjx_hand.tune.clip_per_element` clips each element's
       gradient on its own, then Adam;
-    - ``"lbfgs"``: optax's L-BFGS per element, through ``jax.vmap``, so each
+    - ``"lbfgs"``: ``optax.lbfgs`` per element, through ``jax.vmap``, so each
       element keeps its own curvature pairs and line search: the direction
-      (``optax.scale_by_lbfgs``, the last ``memory_size`` steps), clipped to norm
+      (the last ``memory_size`` steps), clipped to norm
       ``clip_norm`` (clipping the gradient instead would corrupt the pairs), then
       optax's zoom line search (at most ``linesearch_steps`` evaluations, each a
       ``value_and_grad`` of the element's loss inside the step; the learning
@@ -231,11 +231,12 @@ def gradient_descent(
     if method == "adam":
         optimizer = optax.chain(clip_per_element(clip_norm), optax.adam(schedule))
     elif method == "lbfgs":
-        optimizer = optax.chain(
-            optax.scale_by_lbfgs(memory_size=memory_size),
-            optax.clip_by_global_norm(clip_norm),
-            optax.scale(-1.0),  # the descent direction, as optax.lbfgs has it
-            optax.scale_by_zoom_linesearch(max_linesearch_steps=linesearch_steps),
+        optimizer = optax.lbfgs(
+            memory_size=memory_size,
+            linesearch=optax.chain(  # the direction clipped, then the line search
+                optax.clip_by_global_norm(clip_norm),
+                optax.scale_by_zoom_linesearch(max_linesearch_steps=linesearch_steps),
+            ),
         )
     else:
         raise ValueError(f"method must be 'adam' or 'lbfgs'; got {method!r}")
