@@ -7,7 +7,8 @@ Terms, each a non-negative scalar per batch element (``...``):
   it gives a useful gradient from the first iterate.
 - ``disturbance``: mean over the approach (until the plan ends) of the
   object's squared displacement [m^2] plus its squared rotation angle
-  [rad^2] times ``rotation_scale^2`` [m^2/rad^2], from its start pose.
+  [rad^2] times ``rotation_scale^2`` [m^2/rad^2], from its start pose. With
+  ``disturbance_scale`` each frame's value is bounded as ``hold`` is.
 - ``contact``: per fingertip, a smooth penalty for a normal force outside
   ``[force_low, force_high]`` [N] at the end of the plan,
   ``softplus((force_low - f) / force_scale) + softplus((f - force_high) / force_scale)``
@@ -27,7 +28,10 @@ Terms, each a non-negative scalar per batch element (``...``):
   ``d`` (sphere, box or cylinder, in the object's frame), smoothed as
   ``reach_scale * softplus(d / reach_scale)``. Unlike ``contact`` it has a
   gradient before anything touches. Needs ``object_shape`` and ``object_size``
-  (0 without them; its default weight is 0).
+  (0 without them; its default weight is 0). With ``gap_scale`` each
+  fingertip's squared gap is bounded as ``hold`` is: a fingertip centimetres
+  off is pulled toward the surface, one whose object was knocked away costs
+  at most ``gap_scale^2``.
 
 "Arrival" is ``arrival_time`` (default: the end of the plan). By default the
 arrival frame is the recorded frame nearest it, the approach is the frames up
@@ -35,8 +39,12 @@ to it, and ``hold`` has a dead zone. With ``smooth=True`` every one of these
 has a gradient wherever the optimizer stands: arrival values are a Gaussian
 average over frames (width ``window``, default one frame interval) around
 ``arrival_time``, the approach a logistic window ending there, and ``hold``
-the squared drift without a dead zone, bounded at ``hold_scale`` (default
-2 cm; without ``smooth`` the default is unbounded).
+the squared drift without a dead zone. With ``smooth`` the squared distances
+of ``hold``, ``disturbance`` and ``reach`` are also bounded, at ``hold_scale``,
+``disturbance_scale`` and ``gap_scale`` (2 cm each by default): an object that
+is dropped or knocked away costs about the same wherever it ends up (that is
+chaotic: BENCHMARKS.md section 13). Without ``smooth`` the default is
+unbounded.
 
 ``total = sum(weights[name] * term)``. A diverged element costs
 ``diverged_penalty`` with zero gradient. ``Cost.drift`` is the unsmoothed
@@ -69,6 +77,12 @@ DEFAULT_WEIGHTS = {
 SMOOTH_HOLD_SCALE = 0.02
 """The smooth cost's default ``hold_scale`` [m]: four times the 5 mm drift that still counts
 as held, so ``hold`` is nearly the squared drift for any object that stays in the hand."""
+SMOOTH_DISTURBANCE_SCALE = 0.02
+"""The smooth cost's default ``disturbance_scale`` [m]: an object pushed a few millimetres
+costs nearly its squared displacement, one knocked across the table at most 4 cm^2."""
+SMOOTH_GAP_SCALE = 0.02
+"""The smooth cost's default ``gap_scale`` [m]: fingertips within a centimetre or two of
+the surface get nearly the squared gap's pull (strongest at 1.15 cm, half of it at 4 cm)."""
 
 SDF_SHAPES = (
     int(mujoco.mjtGeom.mjGEOM_SPHERE),
@@ -99,6 +113,8 @@ def grasp_cost(
     rotation_scale: float = 0.02,
     hold_tolerance: float = 0.005,
     hold_scale: float | None = None,
+    disturbance_scale: float | None = None,
+    gap_scale: float | None = None,
     diverged_penalty: float = 1e3,
     arrival_time: ArrayLike | None = None,
     smooth: bool = False,
@@ -120,6 +136,10 @@ def grasp_cost(
       hold_tolerance: object drift allowed during the hold [m].
       hold_scale: the drift [m] at which ``hold`` saturates (module doc); default
         ``SMOOTH_HOLD_SCALE`` with ``smooth``, else unbounded; ``inf``: unbounded.
+      disturbance_scale: the same for each frame of ``disturbance`` (default
+        ``SMOOTH_DISTURBANCE_SCALE`` with ``smooth``).
+      gap_scale: the same for each fingertip's gap in ``reach`` (default
+        ``SMOOTH_GAP_SCALE`` with ``smooth``).
       diverged_penalty: the cost of a diverged element.
       arrival_time: (...) when the fingertips should be at their targets [s]
         (default ``plan.duration``).
@@ -131,8 +151,21 @@ def grasp_cost(
       reach_scale: the smoothing length of ``reach`` [m].
 
     Raises:
-      ValueError: on unknown term names in ``weights``.
+      ValueError: on unknown term names in ``weights``, or a scale that is not > 0.
     """
+    if smooth:
+        hold_scale = SMOOTH_HOLD_SCALE if hold_scale is None else hold_scale
+        disturbance_scale = (
+            SMOOTH_DISTURBANCE_SCALE if disturbance_scale is None else disturbance_scale
+        )
+        gap_scale = SMOOTH_GAP_SCALE if gap_scale is None else gap_scale
+    for name, scale in (
+        ("hold_scale", hold_scale),
+        ("disturbance_scale", disturbance_scale),
+        ("gap_scale", gap_scale),
+    ):
+        if scale is not None and not float(scale) > 0:
+            raise ValueError(f"{name} must be > 0 [m] (or inf); got {scale}")
     weights = dict(DEFAULT_WEIGHTS, **(weights or {}))
     unknown = sorted(set(weights) - set(TERMS))
     if unknown:
@@ -171,7 +204,7 @@ def grasp_cost(
     start_pos = result.object_pos[..., :1, :]
     displacement = jnp.sum(jnp.square(result.object_pos - start_pos), axis=-1)  # (..., K)
     angle = _rotation_angle(result.object_quat[..., :1, :], result.object_quat)
-    moved = displacement + jnp.square(rotation_scale * angle)
+    moved = saturate(displacement + jnp.square(rotation_scale * angle), disturbance_scale)
     disturbance = jnp.sum(moved * approach, axis=-1) / jnp.maximum(jnp.sum(approach, axis=-1), 1.0)
 
     force = at_arrival(result.contact_force)  # (..., F)
@@ -184,13 +217,7 @@ def grasp_cost(
     squared = jnp.sum(jnp.square(change), axis=-1)
     drift = jnp.sqrt(squared + 1e-12)  # finite gradient at 0
     hold = squared if smooth else jnp.square(jax.nn.relu(drift - hold_tolerance))
-    if hold_scale is None and smooth:
-        hold_scale = SMOOTH_HOLD_SCALE
-    if hold_scale is not None and hold_scale != float("inf"):
-        if not hold_scale > 0:
-            raise ValueError(f"hold_scale must be > 0 [m] (or inf); got {hold_scale}")
-        bound = float(hold_scale) ** 2
-        hold = bound * hold / (bound + hold)
+    hold = saturate(hold, hold_scale)
 
     if object_shape is None or object_size is None:
         reach = jnp.zeros_like(plan.duration)
@@ -201,7 +228,7 @@ def grasp_cost(
         size = jnp.broadcast_to(jnp.asarray(object_size), (*plan.duration.shape, 3))
         gap = signed_distance(local, size[..., None, :], object_shape)
         gap = reach_scale * jax.nn.softplus(gap / reach_scale)
-        reach = jnp.mean(jnp.square(gap), axis=-1)
+        reach = jnp.mean(saturate(jnp.square(gap), gap_scale), axis=-1)
 
     tracking = jnp.mean(jnp.square(result.tracking_error), axis=-1)
     effort = jnp.mean(result.effort, axis=-1)
@@ -220,6 +247,16 @@ def grasp_cost(
         result.diverged, jax.lax.stop_gradient(jnp.full_like(total, diverged_penalty)), total
     )
     return Cost(total, terms, drift)
+
+
+def saturate(squared: jax.Array, scale: float | None) -> jax.Array:
+    """``s^2 x / (s^2 + x)`` of a squared distance ``x >= 0`` [m^2] with ``s = scale`` [m]:
+    nearly ``x`` for distances well below ``s``, ``s^2 / 2`` at ``s``, below ``s^2`` always,
+    with a gradient everywhere. ``None`` or ``inf``: ``x`` itself."""
+    if scale is None or float(scale) == float("inf"):
+        return squared
+    bound = float(scale) ** 2
+    return bound * squared / (bound + squared)
 
 
 def signed_distance(point: jax.Array, size: jax.Array, shape: int) -> jax.Array:

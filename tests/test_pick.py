@@ -282,20 +282,36 @@ def test_reach_and_hold_have_a_gradient_where_the_old_terms_have_none():
         points = jnp.zeros((1, 3, 2)) + jnp.asarray([[[0.0], [0.5], [1.0]]])
         durations = jnp.full((1, 2), 0.3)
         planned = lspb_jax.plan(points, durations, 4 * lspb_jax.accel_bounds(points, durations) + 1)
-        far = out.fingertips + 0.2  # 20 cm from an object 2 cm wide
+        directions = rng.standard_normal((3, 3))
+        directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
+        # 1 cm off the surface of an object 2 cm in radius, touching nothing (zero force).
+        near = out.object_pos[:, :, None, :] + 0.03 * jnp.asarray(directions)[None, None]
+        far = out.fingertips + 0.2  # 20 cm away
         targets = jnp.zeros((1, 3, 3))
 
-        def term(name, tips, palm, smooth):
+        def term(name, tips, palm, smooth, **options):
             result = out._replace(fingertips=tips, palm_pos=palm)
             return cost_module.grasp_cost(
                 planned, result, targets, smooth=smooth, object_shape=SPHERE,
-                object_size=jnp.full((1, 3), 0.02),
+                object_size=jnp.full((1, 3), 0.02), **options,
             ).terms[name][0]  # fmt: skip
 
-        g_contact = jax.grad(lambda x: term("contact", x, out.palm_pos, True))(far)
-        g_reach = jax.grad(lambda x: term("reach", x, out.palm_pos, True))(far)
-        assert np.all(np.asarray(g_contact) == 0)
+        for tips in (near, far):
+            g_contact = jax.grad(lambda x: term("contact", x, out.palm_pos, True))(tips)
+            assert np.all(np.asarray(g_contact) == 0)
+        g_reach = jax.grad(lambda x: term("reach", x, out.palm_pos, True))(near)
         assert np.linalg.norm(np.asarray(g_reach)) > 1e-3
+        # From 20 cm the bounded reach barely pulls (a knocked-away object); unbounded it does.
+        g_far = jax.grad(lambda x: term("reach", x, out.palm_pos, True))(far)
+        g_unbounded = jax.grad(
+            lambda x: term("reach", x, out.palm_pos, True, gap_scale=float("inf"))
+        )(far)
+        assert (
+            np.linalg.norm(np.asarray(g_far))
+            < 1e-4
+            < 1e-3
+            < np.linalg.norm(np.asarray(g_unbounded))
+        )
         # The palm follows the object to within 1 mm: inside the 5 mm dead zone.
         palm = out.object_pos + 0.001 * jnp.sin(jnp.arange(out.object_pos.shape[1]))[None, :, None]
         g_dead = jax.grad(lambda p: term("hold", out.fingertips, p, False))(palm)
@@ -348,6 +364,68 @@ def test_smooth_hold_is_bounded_at_its_scale_and_the_old_hold_unchanged():
         for bad in (0.0, -0.01):
             with pytest.raises(ValueError, match=r"hold_scale must be > 0 \[m\]"):
                 hold(0.01, hold_scale=bad)
+
+
+def test_smooth_disturbance_and_reach_are_bounded_at_their_scales():
+    """Known answers of the bounded ``disturbance`` (per frame) and ``reach`` (per fingertip):
+    ``s^2 x / (s^2 + x)`` of the squared displacement or gap ``x``; unbounded with ``inf`` and
+    without ``smooth``; a gradient at every distance; bad scales named in the error."""
+    rng = np.random.default_rng(11)
+    with x64_enabled():
+        out = jax.tree.map(jnp.asarray, _synthetic(rng, B=1))
+        K, F = out.fingertips.shape[1:3]
+        planned = lspb_jax.plan(
+            jnp.zeros((1, 2, 2)), jnp.full((1, 1), 0.3), jnp.full((1, 2, 2), 10.0)
+        )
+        still = jnp.zeros_like(out.object_pos)
+        quat = jnp.broadcast_to(out.object_quat[:, :1], out.object_quat.shape)
+        out = out._replace(object_pos=still, object_quat=quat, palm_pos=still)
+        late = out.time[-1][None] + 1.0  # every frame is in the approach window
+        directions = rng.standard_normal((F, 3))
+        directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
+        radius = 0.02
+
+        def terms(result, smooth=True, **options):
+            return cost_module.grasp_cost(
+                planned, result, jnp.zeros((1, F, 3)), arrival_time=late, window=1e-3,
+                smooth=smooth, object_shape=SPHERE, object_size=jnp.full((1, 3), radius),
+                reach_scale=1e-9, **options,
+            ).terms  # fmt: skip
+
+        def disturbance(d, **options):  # pushed by d from the second frame on
+            moved = still.at[:, 1:].add(d * jnp.asarray(directions[0]))
+            return terms(out._replace(object_pos=moved), **options)["disturbance"][0]
+
+        def reach(g, **options):  # every fingertip g off the sphere's surface
+            tips = jnp.broadcast_to((radius + g) * jnp.asarray(directions), out.fingertips.shape)
+            return terms(out._replace(fingertips=tips), **options)["reach"][0]
+
+        s = cost_module.SMOOTH_DISTURBANCE_SCALE
+        pushed = (K - 1) / K  # frame 0 is the start pose
+        assert float(disturbance(s)) == pytest.approx(pushed * s**2 / 2, rel=1e-9)
+        assert float(disturbance(0.03, disturbance_scale=0.01)) == pytest.approx(
+            pushed * 1e-4 * 9 / 10, rel=1e-9
+        )
+        assert float(disturbance(1.0)) == pytest.approx(pushed * s**2 / (1 + s**2), rel=1e-9)
+        for unbounded in ({"disturbance_scale": float("inf")}, {"smooth": False}):
+            assert float(disturbance(0.5, **unbounded)) == pytest.approx(pushed * 0.25, rel=1e-9)
+        s = cost_module.SMOOTH_GAP_SCALE
+        assert float(reach(s)) == pytest.approx(s**2 / 2, rel=1e-9)
+        assert float(reach(0.03, gap_scale=0.01)) == pytest.approx(1e-4 * 9 / 10, rel=1e-9)
+        assert float(reach(1.0)) == pytest.approx(s**2 / (1 + s**2), rel=1e-9)
+        for unbounded in ({"gap_scale": float("inf")}, {"smooth": False}):
+            assert float(reach(0.5, **unbounded)) == pytest.approx(0.25, rel=1e-9)
+        for term in (disturbance, reach):
+            values = np.array([float(term(d)) for d in (0.001, 0.01, 0.1, 1.0, 10.0)])
+            assert np.all(np.diff(values) > 0) and np.all(values < s**2), term.__name__
+            for d in (0.003, 0.05, 0.5):  # a pull at every distance, fading far away
+                g = float(jax.grad(term)(d))
+                fd = (float(term(d + 1e-7)) - float(term(d - 1e-7))) / 2e-7
+                assert g > 0 and g == pytest.approx(fd, rel=1e-6), (term.__name__, d)
+        for name in ("disturbance_scale", "gap_scale"):
+            for bad in (0.0, -0.01, float("nan")):
+                with pytest.raises(ValueError, match=rf"{name} must be > 0 \[m\]"):
+                    reach(0.01, **{name: bad})
 
 
 # ---------------------------------------------------------------- the search space and methods
