@@ -82,7 +82,8 @@ SMOOTH_DISTURBANCE_SCALE = 0.02
 costs nearly its squared displacement, one knocked across the table at most 4 cm^2."""
 SMOOTH_GAP_SCALE = 0.02
 """The smooth cost's default ``gap_scale`` [m]: fingertips within a centimetre or two of
-the surface get nearly the squared gap's pull (strongest at 1.15 cm, half of it at 4 cm)."""
+the surface get nearly the squared gap's pull (strongest at 1.15 cm, half of that at
+2.8 cm, a quarter at 4 cm)."""
 
 SDF_SHAPES = (
     int(mujoco.mjtGeom.mjGEOM_SPHERE),
