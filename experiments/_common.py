@@ -247,13 +247,14 @@ def pick_setup(args, objects: int, held_out: int):
 
 
 def mjx_loss(objective):
-    """``(durations, accels) -> (B,)`` total costs through MJX (``Objective.evaluate`` at the
-    objective's via points), for :func:`mjx_hand.search.gradient_descent`."""
+    """``(durations, accels[, softening]) -> (B,)`` total costs through MJX
+    (``Objective.evaluate`` at the objective's via points, every contact ``softening``
+    times softer), for :func:`mjx_hand.search.gradient_descent`."""
     import jax.numpy as jnp
 
-    def loss(durations, accels):
+    def loss(durations, accels, softening=1.0):
         points = jnp.broadcast_to(jnp.asarray(objective.points), accels.shape)
-        return objective.evaluate(durations, accels, points).cost.total
+        return objective.evaluate(durations, accels, points, softening).cost.total
 
     return loss
 

@@ -54,6 +54,10 @@ def main(argv=None):
     p.add_argument("--learning-rate", type=float, default=0.3)
     p.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam",
                    help="the gradient method's optimizer (lbfgs: per element, with a line search)")  # fmt: skip
+    p.add_argument("--soften", type=float, default=1.0,
+                   help="gradient: contacts this many times softer at the first step, annealed "
+                        "to the model as it is by 3/4 of the steps; every step scored unsoftened "
+                        "(1: off)")  # fmt: skip
     p.add_argument("--ratio", type=float, default=None,
                    help="FRE of one gradient step per start and object (default: measured here)")  # fmt: skip
     p.add_argument("--reference", type=int, default=None,
@@ -88,6 +92,7 @@ def run(args, folder):
         "budget_settings_per_seed": budget, "objects": count, "held_out": held_count,
         "seeds": args.seeds, "weights": objective.weights, "regimes": {},
         "gradient_optimizer": args.optimizer,
+        "gradient_soften": args.soften,
         "device": str(jax.devices()[0].device_kind),
     }  # fmt: skip
     arrays = {}
@@ -187,11 +192,16 @@ def gradient(args, objective, space, S, budget, ratio, forward):
         forward_seconds = forward_time(objective, space, starts)
         steps = budget  # an upper bound: the run stops when the measured cost reaches the budget
     else:
-        steps = max(1, int(budget // (ratio * args.starts)))
+        # With softening every step is also scored unsoftened: one forward evaluation more.
+        steps = max(1, int(budget // ((ratio + (args.soften > 1)) * args.starts)))
+    softening = None
+    if args.soften > 1:
+        softening = search.annealed_softening(args.soften)
     result = search.gradient_descent(
         loss, space, starts, steps, learning_rate=args.learning_rate, rollouts_per_step=ratio,
-        directions=args.directions, forward=forward if args.directions else None,
+        directions=args.directions, forward=forward if args.directions or softening else None,
         forward_seconds=forward_seconds, budget=budget / args.starts, method=args.optimizer,
+        softening=softening,
     )  # fmt: skip
     ratio = result.rollouts_per_evaluation
     print(f"gradient: {result.best.shape[1]} steps of {S} starts; a step costs {ratio:.2f} forward "

@@ -44,6 +44,9 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=8, help="gradient steps (--method gradient)")
     p.add_argument("--starts", type=int, default=4, help="gradient starts (--method gradient)")
     p.add_argument("--learning-rate", type=float, default=0.3)
+    p.add_argument("--soften", type=float, default=1.0,
+                   help="--method gradient: contacts this many times softer at the first step, "
+                        "annealed to the model as it is by 3/4 of the steps (1: off)")  # fmt: skip
     p.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam",
                    help="--method gradient's optimizer (lbfgs: per element, with a line search)")  # fmt: skip
     p.add_argument("--objects", type=int, default=None, help="training objects (default 8; 2)")
@@ -72,7 +75,7 @@ def main(argv=None):
         )
         rollouts = np.arange(1, result.best.shape[1] + 1) * count
     else:
-        result = gradient(args, objective, space)
+        result = gradient(args, objective, space, forward)
         rollouts = None  # steps, not rollouts: a step's cost in rollouts is measured apart
     tune_s = clock() - started
     best = int(np.argmin(result.best[:, -1]))
@@ -130,11 +133,13 @@ def main(argv=None):
     return metrics
 
 
-def gradient(args, objective, space):
-    """Batched Adam or L-BFGS from the task's timing and ``starts - 1`` perturbed starts."""
+def gradient(args, objective, space, forward):
+    """Batched Adam or L-BFGS from the task's timing and ``starts - 1`` perturbed starts
+    (with ``--soften``: on softened contacts, every step scored by ``forward`` unsoftened)."""
     from mjx_hand import search
 
     starts = search.perturbed_starts(space, args.starts, seed=args.seed)
+    softening = search.annealed_softening(args.soften) if args.soften > 1 else None
     return search.gradient_descent(
         _common.mjx_loss(objective),
         space,
@@ -142,6 +147,8 @@ def gradient(args, objective, space):
         args.steps,
         learning_rate=args.learning_rate,
         method=args.optimizer,
+        forward=forward if softening else None,
+        softening=softening,
     )
 
 

@@ -356,8 +356,12 @@ class Objective:
         )
         return Evaluation(Cost(total, terms, mean(cost.drift)), feasible, diverged, success)
 
-    def evaluate(self, durations, accels, points) -> Evaluation:
-        """The unjitted batch evaluation on MJX (to compose under your own jit/grad/vmap)."""
+    def evaluate(self, durations, accels, points, contact_softening=1.0) -> Evaluation:
+        """The unjitted batch evaluation on MJX (to compose under your own jit/grad/vmap).
+
+        ``contact_softening``: every contact that many times softer
+        (:func:`mjx_hand.rollout`; may be traced), to smooth the landscape while
+        optimizing. Score results on the model as it is (1, the default)."""
         planned, feasible = self._plan(durations, accels, points)
         objects = self._variants_for(planned.duration.shape)
         out = rollout(
@@ -366,6 +370,7 @@ class Objective:
             remat=self.remat,
             differentiable=self.differentiable,
             objects=objects,
+            contact_softening=contact_softening,
             **self._rollout_options(),
         )
         return self._score(planned, feasible, out)

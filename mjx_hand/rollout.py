@@ -23,6 +23,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 import lspb_jax
 from lspb_jax.realtime import advance
@@ -78,6 +79,7 @@ def rollout(
     qpos: jax.Array | None = None,
     objects: Objects | None = None,
     planned_lift: bool = False,
+    contact_softening: ArrayLike = 1.0,
 ) -> Rollout:
     """Roll out a batch of plans on the hand.
 
@@ -110,11 +112,24 @@ def rollout(
       planned_lift: the plan has ``J + 1`` coordinates, the last the palm's
         rise [m] above its initial height (the palm must be a mocap body),
         sent every tick like the joints' references; ``lift_height`` is 0.
+      contact_softening: ``k >= 1`` makes every contact softer
+        (:func:`soften_contacts`: time constant ``x k``); 1 is the model as
+        it is. A traced value does not recompile: an optimizer can anneal it
+        to 1 (:func:`mjx_hand.search.gradient_descent`'s ``softening``).
 
     Returns:
       :class:`Rollout`.
+
+    Raises:
+      ValueError: on a ``contact_softening`` that is not > 0.
     """
     control.check_plan(hand, plan.num_joints, planned_lift)
+    if not isinstance(contact_softening, jax.core.Tracer):
+        if not np.all(np.asarray(contact_softening) > 0) or np.ndim(contact_softening):
+            raise ValueError(
+                f"contact_softening must be a scalar > 0 (1: the model as it is); "
+                f"got {contact_softening!r}"
+            )
     traced = isinstance(plan.duration, jax.core.Tracer)
     config = control.make_config(
         hand,
@@ -151,7 +166,8 @@ def rollout(
         base = jnp.asarray(np.tile(variants.qpos0, (repeats, 1)), flat.points.dtype)
     # MJX relies on implicit rank promotion; allow it whatever the caller's setting.
     with jax.numpy_rank_promotion("allow"):
-        out = _compiled(hand, config, batched)(model, flat, base)
+        softening = jnp.asarray(contact_softening, flat.points.dtype)
+        out = _compiled(hand, config, batched)(model, flat, base, softening)
     time, rest = out[0], out[1:]
     rest = [x.reshape(*batch, *x.shape[1:]) for x in rest]
     return Rollout(time, *rest)
@@ -198,7 +214,8 @@ def _compiled(hand: Hand, config: control.Config, batched: tuple[int, ...] | Non
     def record(model, data, q_ref):
         return _record(hand, model, data, q_ref, fingertip_bodies, object_body, object_qpos)
 
-    def run(model, plan, base):
+    def run(model, plan, base, softening):
+        model = soften_contacts(model, softening)
         time = (jnp.arange(config.num_ticks // config.stride) + 1) * config.stride * config.ctrl_dt
         if batched is None:
             axes = (None, 0, None)
@@ -247,6 +264,26 @@ def _compiled(hand: Hand, config: control.Config, batched: tuple[int, ...] | Non
         return (time, *(jnp.swapaxes(x, 0, 1) for x in out), diverged)
 
     return jax.jit(run)
+
+
+def soften_contacts(model: mjx.Model, factor: ArrayLike) -> mjx.Model:
+    """``model`` with every contact ``factor`` times softer: each geom's and explicit pair's
+    ``solref`` time constant times ``factor`` (damping ratio kept), or, for a ``solref``
+    given directly as ``(-stiffness, -damping)``, the stiffness over ``factor^2`` and the
+    damping over ``factor`` (the same change of a mass-spring-damper's time constant).
+    ``factor`` 1 returns the same values bitwise."""
+    factor = jnp.asarray(factor)
+
+    def soften(solref):  # (..., 2)
+        shape = (1,) * (solref.ndim - 1) + (2,)
+        timeconst = jnp.stack([factor, jnp.ones_like(factor)]).reshape(shape)
+        direct = 1.0 / jnp.stack([jnp.square(factor), factor]).reshape(shape)
+        scale = jnp.where(solref[..., :1] > 0, timeconst, direct)
+        return solref * scale.astype(solref.dtype)
+
+    return model.replace(
+        geom_solref=soften(model.geom_solref), pair_solref=soften(model.pair_solref)
+    )
 
 
 def _record(hand, model, data, q_ref, fingertip_bodies, object_body, object_qpos):

@@ -194,7 +194,7 @@ def gradient_descent(
     clip_norm: float = 1.0, rollouts_per_step: float | None = 1.0, directions: int = 0,
     forward=None, probe_every: int = 4, seed: int = 0, forward_seconds: float | None = None,
     budget: float | None = None, method: str = "adam", memory_size: int = 10,
-    linesearch_steps: int = 8,
+    linesearch_steps: int = 8, softening=None,
 ):  # fmt: skip
     """Batched multi-start Adam or L-BFGS on ``z = logit(u)``, from ``starts (S, D)`` unit
     coordinates.
@@ -225,8 +225,24 @@ def gradient_descent(
     directional derivatives along that many random unit directions with
     central differences at the step's scale (the learning rate) and logs their
     cosine (``extra["cosine"]``, per element; not counted in the budget).
+
+    ``softening``: ``progress -> factor >= 1`` (e.g. :func:`annealed_softening`;
+    ``progress`` in [0, 1): the steps done over ``steps``, or with a ``budget``
+    and a known step cost, the budget spent):
+    the gradient is taken with every contact that many times softer,
+    ``loss(durations, accels, factor)`` (pass it to ``Objective.evaluate``'s
+    ``contact_softening``; a traced argument of the one compiled step). Every
+    iterate is then scored on the model as it is by ``forward`` (required),
+    and that is the value recorded, its cost included in the step's
+    (one forward evaluation more per step; ``extra["softening"]``: the factor
+    per step).
     """
     S, D = starts.shape
+    if softening is not None and forward is None:
+        raise ValueError(
+            "softening needs forward (a forward-only evaluation on the model as it is): "
+            "every iterate is scored without softening"
+        )
     schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.1)
     if method == "adam":
         optimizer = optax.chain(clip_per_element(clip_norm), optax.adam(schedule))
@@ -241,19 +257,20 @@ def gradient_descent(
     else:
         raise ValueError(f"method must be 'adam' or 'lbfgs'; got {method!r}")
 
-    def objective(z):
-        return loss(*space.decode(jax.nn.sigmoid(z)))
+    def objective(z, factor):
+        settings = space.decode(jax.nn.sigmoid(z))
+        return loss(*settings) if softening is None else loss(*settings, factor)
 
-    def total(z):
-        values = objective(z)
+    def total(z, factor):
+        values = objective(z, factor)
         return jnp.sum(values), values
 
-    def element_value(z_row):  # one element's loss, for its line search
-        return objective(z_row[None])[0]
-
-    def update(grad, state, z, values):
+    def update(grad, state, z, values, factor):
         if method == "adam":
             return optimizer.update(grad, state, z)
+
+        def element_value(z_row):  # one element's loss, for its line search
+            return objective(z_row[None], factor)[0]
 
         def one(g, s, p, v):
             return optimizer.update(g, s, p, value=v, grad=g, value_fn=element_value)
@@ -261,34 +278,52 @@ def gradient_descent(
         return jax.vmap(one)(grad, state, z, values)  # each element on its own
 
     @jax.jit
-    def step(z, state):
-        (_, values), grad = jax.value_and_grad(total, has_aux=True)(z)
+    def step(z, state, factor):
+        (_, values), grad = jax.value_and_grad(total, has_aux=True)(z, factor)
         bad = ~jnp.isfinite(grad)
         grad = jnp.where(bad, 0.0, grad)
-        updates, state = update(grad, state, z, values)
+        updates, state = update(grad, state, z, values, factor)
         return optax.apply_updates(z, updates), state, values, grad, jnp.sum(bad, axis=-1)
+
+    def factor_at(k):
+        if softening is None:
+            return jnp.float32(1.0)
+        progress = k / max(steps, 1)
+        if budget is not None and ratio is not None:
+            progress = min(k * ratio / budget, 1.0)
+        value = float(softening(progress))
+        if not value >= 1.0:
+            raise ValueError(f"softening({progress}) = {value}; the factor must be >= 1")
+        return jnp.float32(value)
 
     z = jnp.asarray(_logit(starts), jnp.float32)
     state = optimizer.init(z) if method == "adam" else jax.vmap(optimizer.init)(z)
+    ratio, step_seconds = rollouts_per_step, []
+    if softening is not None and ratio is not None:
+        ratio = ratio + 1.0  # the scoring forward pass
     compile_clock = time.perf_counter()
-    step = step.lower(z, state).compile()
+    step = step.lower(z, state, factor_at(0)).compile()
     compile_seconds = time.perf_counter() - compile_clock
     rng = np.random.default_rng([seed, 13])
-    values, points, seconds, cosines, zeroed = [], [], [], [], []
+    values, points, seconds, cosines, zeroed, factors = [], [], [], [], [], []
     clock = time.perf_counter()
-    ratio, step_seconds = rollouts_per_step, []
     for k in range(steps):
         before = np.asarray(z)
         begin = time.perf_counter()
-        z, state, v, g, bad = step(z, state)
+        factor = factor_at(k)
+        z, state, v, g, bad = step(z, state, factor)
         v, g = np.asarray(v), np.asarray(g)
         step_seconds.append(time.perf_counter() - begin)
+        if softening is not None:  # scored on the model as it is: one forward evaluation
+            v = np.asarray(forward(_sigmoid(before)), v.dtype)
+        factors.append(float(factor))
         values.append(v)
         points.append(_sigmoid(before))
         zeroed.append(np.asarray(bad))
         seconds.append(time.perf_counter() - clock)
         if rollouts_per_step is None:
             ratio = float(np.median(step_seconds)) / float(forward_seconds)
+            ratio += 0.0 if softening is None else 1.0  # the scoring forward pass
             if budget is not None and (k + 1) * ratio >= budget:
                 break
         if directions and forward is not None and k % probe_every == 0:
@@ -299,8 +334,24 @@ def gradient_descent(
         "compile_seconds": compile_seconds,
         "cosine": np.asarray(cosines),
         "zeroed": np.stack(zeroed, 1),
+        "softening": np.asarray(factors),
     }
     return _result(np.stack(values, 1), np.stack(points, 1), seconds, ratio, extra)
+
+
+def annealed_softening(start: float, *, fraction: float = 0.75):
+    """``progress -> factor`` for :func:`gradient_descent`'s ``softening``: ``start`` at
+    progress 0, geometrically down to 1 at ``fraction`` of the run, then 1 (the model as it
+    is) to the end."""
+    if not start >= 1.0:
+        raise ValueError(f"start must be >= 1 (1: no softening); got {start}")
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction must be in (0, 1]; got {fraction}")
+
+    def factor(progress):
+        return float(start ** max(1.0 - progress / fraction, 0.0))
+
+    return factor
 
 
 def _probe(forward, z, grad, directions, scale, rng) -> np.ndarray:

@@ -4,6 +4,7 @@ MJX compiles slowly on a CPU: one module-scoped rollout (batch 2) serves
 several tests, and the compilation cache in conftest.py is used.
 """
 
+import copy
 import os
 
 import jax
@@ -137,33 +138,87 @@ def test_rollout_shapes_and_tracking(gripper, rolled):
     assert np.max(out.tracking_error) < 0.05
 
 
+def cpu_reference(gripper, m, plan_b):
+    """(q, fingertips, object position) of one plan's rollout in C MuJoCo (float64) on
+    ``m``, every recorded frame."""
+    substeps = int(round(CTRL_DT / m.opt.timestep))
+    reference = lspb_jax.realtime_stream(plan_b, CTRL_DT, int(round(HORIZON / CTRL_DT)))
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(gripper.full_qpos(np.asarray(plan_b.points[0])))
+    d.ctrl[gripper.actuator_ids] = np.asarray(plan_b.points[0])
+    mujoco.mj_forward(m, d)
+    recorded = []
+    for k in range(reference.q.shape[0]):
+        d.ctrl[gripper.actuator_ids] = np.asarray(reference.q[k])
+        for _ in range(substeps):
+            mujoco.mj_step(m, d)
+        if (k + 1) % STRIDE == 0:
+            cube = d.qpos[gripper.object_qpos_address : gripper.object_qpos_address + 3]
+            recorded.append(
+                (
+                    d.qpos[gripper.qpos_ids].copy(),
+                    d.site_xpos[gripper.fingertip_site_ids].copy(),
+                    cube.copy(),
+                )
+            )
+    return tuple(np.array([r[i] for r in recorded]) for i in range(3))
+
+
+def check_cube(mjx_pos, cpu_pos):
+    """The cube's position against C MuJoCo's: its first frames are the cube settling onto
+    the floor, where the two differ most (measured 2026-12-17, 50 ms frames: 74, 14, 2.4 um
+    as it is; 390, 244, 81, 9 um with contacts 3x softer), then within 10 um."""
+    np.testing.assert_allclose(mjx_pos, cpu_pos, atol=5e-4)
+    np.testing.assert_allclose(mjx_pos[4:], cpu_pos[4:], atol=1e-5)
+
+
 def test_rollout_matches_cpu_mujoco(gripper, rolled):
     plans, out = rolled
-    m = gripper.mj_model
-    substeps = int(round(CTRL_DT / m.opt.timestep))
     for b in range(2):
-        plan_b = jax.tree.map(lambda x, b=b: x[b], plans)
-        reference = lspb_jax.realtime_stream(plan_b, CTRL_DT, int(round(HORIZON / CTRL_DT)))
-        d = mujoco.MjData(m)
-        d.qpos[:] = np.asarray(gripper.full_qpos(np.asarray(plan_b.points[0])))
-        d.ctrl[gripper.actuator_ids] = np.asarray(plan_b.points[0])
-        mujoco.mj_forward(m, d)
-        recorded = []
-        for k in range(reference.q.shape[0]):
-            d.ctrl[gripper.actuator_ids] = np.asarray(reference.q[k])
-            for _ in range(substeps):
-                mujoco.mj_step(m, d)
-            if (k + 1) % STRIDE == 0:
-                recorded.append(
-                    (
-                        d.qpos[gripper.qpos_ids].copy(),
-                        d.site_xpos[gripper.fingertip_site_ids].copy(),
-                    )
-                )
-        q_cpu = np.array([r[0] for r in recorded])
-        tips_cpu = np.array([r[1] for r in recorded])
+        q_cpu, tips_cpu, cube_cpu = cpu_reference(
+            gripper, gripper.mj_model, jax.tree.map(lambda x, b=b: x[b], plans)
+        )
         np.testing.assert_allclose(out.q[b], q_cpu, atol=1e-5)  # [rad], float32 MJX vs float64 C
         np.testing.assert_allclose(out.fingertips[b], tips_cpu, atol=1e-5)  # [m]
+        check_cube(out.object_pos[b], cube_cpu)
+
+
+def test_softened_contacts_match_cpu_mujoco_with_softer_solref(gripper, rolled):
+    """``contact_softening=k`` is the same rollout as C MuJoCo on the model whose contact
+    time constants are ``k`` times longer; the same compiled program (the factor is an
+    argument); 1 is the model as it is, bit for bit."""
+    plans, out = rolled
+    options = dict(ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE)
+    compiles = []
+
+    def listen(event, seconds, **_):
+        if event == "/jax/core/compile/backend_compile_duration" and seconds > 1.0:
+            compiles.append(seconds)  # a rollout's compile takes 10 s or more here
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        soft = mjx_hand.rollout(gripper, plans, contact_softening=3.0, **options)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert compiles == []  # the rolled fixture's program, the factor an argument
+    same = mjx_hand.rollout(gripper, plans, contact_softening=jnp.float32(1.0), **options)
+    for field in ("q", "fingertips", "contact_force", "object_pos"):
+        np.testing.assert_array_equal(getattr(same, field), getattr(out, field), err_msg=field)
+    softer = copy.copy(gripper.mj_model)
+    softer.geom_solref[:, 0] *= 3.0
+    for b in range(2):
+        q_cpu, tips_cpu, cube_cpu = cpu_reference(
+            gripper, softer, jax.tree.map(lambda x, b=b: x[b], plans)
+        )
+        np.testing.assert_allclose(soft.q[b], q_cpu, atol=1e-5)
+        np.testing.assert_allclose(soft.fingertips[b], tips_cpu, atol=1e-5)
+        check_cube(soft.object_pos[b], cube_cpu)
+    # Softer contacts give way: the cube sinks further into the floor.
+    sink = np.asarray(out.object_pos[:, -1, 2]) - np.asarray(soft.object_pos[:, -1, 2])
+    assert np.all(sink > 1e-4), sink
+    for bad in (0.0, -2.0, float("nan"), np.ones(2)):
+        with pytest.raises(ValueError, match=r"contact_softening must be a scalar > 0"):
+            mjx_hand.rollout(gripper, plans, contact_softening=bad, **options)
 
 
 def test_diverged_element_leaves_the_others_bit_identical(gripper, rolled):

@@ -527,6 +527,51 @@ def test_lbfgs_converges_each_start_on_its_own_state():
         search.gradient_descent(loss, space, starts, 2, method="sgd")
 
 
+def test_softening_anneals_to_the_model_as_it_is_and_scores_without_it():
+    """With ``softening`` the gradient comes from ``loss(..., factor)``, the factor follows
+    the annealing schedule (known answers) down to exactly 1, and the values recorded are
+    ``forward``'s (the unsoftened cost) at each iterate, not the softened loss."""
+    space = search.Space(
+        np.zeros((3, 1)) + np.array([[0.0], [1.0], [2.0]]), np.array([0.5, 0.5]), "full"
+    )
+
+    def loss(durations, accels, factor=1.0):  # the optimum moves with the factor
+        del accels
+        return jnp.sum(jnp.square(durations - 0.3 * factor), axis=-1)
+
+    nominal_calls = []
+
+    def forward(u):
+        nominal_calls.append(np.array(u))
+        return np.asarray(loss(*space.decode(jnp.asarray(u, jnp.float32))))
+
+    starts = np.array([[0.9, 0.9, 0.5, 0.5, 0.5], [0.2, 0.7, 0.5, 0.5, 0.5]])
+    steps, start = 60, 1.6
+    schedule = search.annealed_softening(start)
+    result = search.gradient_descent(
+        loss, space, starts, steps, learning_rate=0.5, forward=forward, softening=schedule
+    )
+    factors = result.extra["softening"]
+    expected = np.array([start ** max(1 - (k / steps) / 0.75, 0.0) for k in range(steps)])
+    np.testing.assert_allclose(factors, expected, rtol=1e-6)  # float32 factors
+    assert factors[0] == pytest.approx(start) and np.all(factors[45:] == 1.0)
+    # Every recorded value is the unsoftened cost at the iterate that step started from.
+    assert len(nominal_calls) == steps
+    scored = list(nominal_calls)
+    values = np.stack([forward(u) for u in scored], axis=1)
+    np.testing.assert_array_equal(result.best, np.minimum.accumulate(values, axis=1))
+    # Early on the softened optimum (0.3 * 1.6 = 0.48, nominal cost 0.065) pulls; the last
+    # quarter is nominal and ends near its optimum.
+    assert np.all(result.best[:, -1] < 2e-3)
+    np.testing.assert_allclose(np.asarray(space.decode(result.best_u)[0]), 0.3, atol=2e-2)
+    with pytest.raises(ValueError, match=r"softening needs forward"):
+        search.gradient_descent(loss, space, starts, 2, softening=schedule)
+    with pytest.raises(ValueError, match=r"start must be >= 1 \(1: no softening\); got 0.5"):
+        search.annealed_softening(0.5)
+    with pytest.raises(ValueError, match=r"fraction must be in \(0, 1\]; got 0"):
+        search.annealed_softening(2.0, fraction=0)
+
+
 def test_bootstrap_median_known_answers():
     constant = np.full((10, 3), 2.0)
     median, low, high = search.bootstrap_median(constant)
