@@ -220,11 +220,6 @@ def _hand_and_task(model, durations):
 PICK_WEIGHTS = {"reach": 1e4}
 """The pick task's cost weights over the defaults: the reach term on (the rest as
 mjx_hand.DEFAULT_WEIGHTS)."""
-PICK_DIVERGED_PENALTY = 20.0
-"""The pick task's cost of a diverged rollout (in practice an object squeezed out of the
-fingers and flung faster than the rollout's ``max_speed``): about two dropped objects'
-cost, instead of the default 1e3, so one such event among the training objects does not
-outweigh all the others (BENCHMARKS.md section 13)."""
 
 
 def pick_setup(args, objects: int, held_out: int):
@@ -238,7 +233,7 @@ def pick_setup(args, objects: int, held_out: int):
     )
     objective = mjx_hand.Objective.create(
         hand, task, planned_lift=True, objects=mjx_hand.sample_objects(objects, seed=args.seed),
-        smooth=True, weights=PICK_WEIGHTS, diverged_penalty=PICK_DIVERGED_PENALTY,
+        smooth=True, weights=PICK_WEIGHTS,
         backend=args.backend,
         max_duration=1.5 * float(np.sum(task.durations)),
         **({} if args.hold is None else {"hold": args.hold}),

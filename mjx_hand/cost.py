@@ -47,7 +47,7 @@ chaotic: BENCHMARKS.md section 13). Without ``smooth`` the default is
 unbounded.
 
 ``total = sum(weights[name] * term)``. A diverged element costs
-``diverged_penalty`` with zero gradient. ``Cost.drift`` is the unsmoothed
+``diverged_penalty`` with zero gradient (20 with ``smooth``, 1e3 without). ``Cost.drift`` is the unsmoothed
 drift [m] between arrival and the end, to report success beside the cost.
 """
 
@@ -85,6 +85,12 @@ SMOOTH_GAP_SCALE = 0.02
 the surface get nearly the squared gap's pull (strongest at 1.15 cm, half of that at
 2.8 cm, a quarter at 4 cm)."""
 
+SMOOTH_DIVERGED_PENALTY = 20.0
+"""The smooth cost's default ``diverged_penalty``: about two dropped objects on the pick task
+(each bounded term costs at most ``1e4 * (2 cm)^2`` = 4 at the default weights), so one
+rollout that ran away does not outweigh every other element (BENCHMARKS.md section 13;
+without ``smooth``: 1e3)."""
+
 SDF_SHAPES = (
     int(mujoco.mjtGeom.mjGEOM_SPHERE),
     int(mujoco.mjtGeom.mjGEOM_BOX),
@@ -116,7 +122,7 @@ def grasp_cost(
     hold_scale: float | None = None,
     disturbance_scale: float | None = None,
     gap_scale: float | None = None,
-    diverged_penalty: float = 1e3,
+    diverged_penalty: float | None = None,
     arrival_time: ArrayLike | None = None,
     smooth: bool = False,
     window: float | None = None,
@@ -141,7 +147,8 @@ def grasp_cost(
         ``SMOOTH_DISTURBANCE_SCALE`` with ``smooth``).
       gap_scale: the same for each fingertip's gap in ``reach`` (default
         ``SMOOTH_GAP_SCALE`` with ``smooth``).
-      diverged_penalty: the cost of a diverged element.
+      diverged_penalty: the cost of a diverged element (default
+        ``SMOOTH_DIVERGED_PENALTY`` with ``smooth``, else 1e3).
       arrival_time: (...) when the fingertips should be at their targets [s]
         (default ``plan.duration``).
       smooth: soft windows and a hold term without dead zone (module doc).
@@ -154,6 +161,8 @@ def grasp_cost(
     Raises:
       ValueError: on unknown term names in ``weights``, or a scale that is not > 0.
     """
+    if diverged_penalty is None:
+        diverged_penalty = SMOOTH_DIVERGED_PENALTY if smooth else 1e3
     if smooth:
         hold_scale = SMOOTH_HOLD_SCALE if hold_scale is None else hold_scale
         disturbance_scale = (

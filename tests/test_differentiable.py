@@ -156,7 +156,8 @@ def test_gradient_matches_finite_differences_and_forward_is_unchanged():
 def test_grasp_gradient_matches_finite_differences_sane_and_isolated(capsys):
     """One float64 value_and_grad of the gripper's grasp cost (the test objective's task,
     rollout and weights, through the parametrization tune optimizes: accelerations from
-    ``theta`` by ``lspb_jax.accels_from_params``) serves every check:
+    ``theta`` by ``lspb_jax.accels_from_params``) serves every check (each central
+    difference one call: its two sides are the batch's two rows):
 
     - element 0 grasps the cube (contact): central differences in both durations, the two
       ``theta`` entries and the interior via-point coordinate with the largest gradients,
@@ -210,38 +211,41 @@ def test_grasp_gradient_matches_finite_differences_sane_and_isolated(capsys):
             assert np.all(np.isfinite(g)) and np.max(np.abs(g)) < 1e4  # cost per s, per unit
         grads = [np.asarray(g) for g in grads]
 
-        def value(*x):
-            return float(value_and_grad(*x, False)[0][0])
+        def central_difference(element, arg, step):
+            """One call of the compiled program: row 0 is ``element`` moved by ``+step`` in
+            argument ``arg``, row 1 the same element moved by ``-step`` (rows are independent)."""
+            both = [jnp.stack([x[element], x[element]]) for x in args]
+            both[arg] = both[arg] + jnp.stack([step, -step])
+            per_element = value_and_grad(*both, False)[0][1][0]
+            return float(per_element[0] - per_element[1])
 
         rows = []
         theta_order = np.argsort(-np.abs(grads[1][0]).reshape(-1))[:2]
         point_grad = np.abs(grads[2][0])
         point_grad[[0, -1]] = 0.0  # the interior point
-        checks = [(0, (0, 0)), (0, (0, 1))]
-        checks += [(1, (0, *np.unravel_index(i, theta.shape[1:]))) for i in theta_order]
-        checks.append((2, (0, *np.unravel_index(np.argmax(point_grad), points.shape[1:]))))
+        checks = [(0, (0,)), (0, (1,))]
+        checks += [(1, np.unravel_index(i, theta.shape[1:])) for i in theta_order]
+        checks.append((2, np.unravel_index(np.argmax(point_grad), points.shape[1:])))
         for arg, index in checks:
             index = tuple(int(i) for i in index)
-            x = args[arg]
+            x = args[arg][0]
             h = 1e-6 * max(abs(float(x[index])), 1.0)
-            plus, minus = list(args), list(args)
-            plus[arg], minus[arg] = x.at[index].add(h), x.at[index].add(-h)
-            fd = (value(*plus) - value(*minus)) / (2 * h)
+            fd = central_difference(0, arg, jnp.zeros_like(x).at[index].set(h)) / (2 * h)
             rows.append(
                 (
-                    f"{('durations', 'theta', 'points')[arg]}{list(index)}",
-                    grads[arg][index],
+                    f"{('durations', 'theta', 'points')[arg]}{[0, *index]}",
+                    grads[arg][(0, *index)],
                     fd,
                     1.5e-2,
                 )
             )
         # Element 1, no hand contact: a random direction in all of its theta.
-        direction = np.zeros(theta.shape)
-        direction[1] = np.random.default_rng(0).normal(size=theta.shape[1:])
+        direction = np.random.default_rng(0).normal(size=theta.shape[1:])
         h = 1e-4
-        fd = (value(durations, theta + h * direction, points)
-              - value(durations, theta - h * direction, points)) / (2 * h)  # fmt: skip
-        rows.append(("theta[1] along a random direction", np.sum(grads[1] * direction), fd, 1e-4))
+        fd = central_difference(1, 1, h * jnp.asarray(direction)) / (2 * h)
+        rows.append(
+            ("theta[1] along a random direction", np.sum(grads[1][1] * direction), fd, 1e-4)
+        )
         # Too long for the rollout (3x the task's, over max_duration = 1.5x): the penalty.
         (_, (penalty, _)), zero = value_and_grad(3.0 * durations, theta, points, False)
         np.testing.assert_array_equal(penalty, objective.infeasible_penalty)

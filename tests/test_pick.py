@@ -422,6 +422,17 @@ def test_smooth_disturbance_and_reach_are_bounded_at_their_scales():
                 g = float(jax.grad(term)(d))
                 fd = (float(term(d + 1e-7)) - float(term(d - 1e-7))) / 2e-7
                 assert g > 0 and g == pytest.approx(fd, rel=1e-6), (term.__name__, d)
+        # A diverged element: about two drops with smooth, 1e3 without, or as given.
+        diverged = out._replace(diverged=jnp.ones(1, bool))
+        for options, penalty in (
+            ({}, 20.0),
+            ({"smooth": False}, 1e3),
+            ({"diverged_penalty": 7.0}, 7.0),
+        ):
+            total = cost_module.grasp_cost(
+                planned, diverged, jnp.zeros((1, F, 3)), **{"smooth": True, **options}
+            ).total
+            np.testing.assert_array_equal(total, [penalty])
         for name in ("disturbance_scale", "gap_scale"):
             for bad in (0.0, -0.01, float("nan")):
                 with pytest.raises(ValueError, match=rf"{name} must be > 0 \[m\]"):
