@@ -180,10 +180,15 @@ def _solver(hand: Hand, iterations: int):
         def error(q):
             return (target - positions(model, q, base)).reshape(-1)
 
+        def flat_positions(x):  # (3F,) twice: the Jacobian's function and its value
+            reached = positions(model, x, base).reshape(-1)
+            return reached, reached
+
         def iterate(carry, _):
             q, lam = carry
-            e = error(q)
-            jac = jax.jacfwd(lambda x: positions(model, x, base).reshape(-1))(q)
+            # One forward-mode pass gives the Jacobian and the positions it is taken at.
+            jac, reached = jax.jacfwd(flat_positions, has_aux=True)(q)
+            e = target.reshape(-1) - reached
             normal = jac.T @ jac + jnp.square(lam) * jnp.eye(q.shape[0], dtype=q.dtype)
             step = jnp.linalg.solve(normal, jac.T @ e)
             candidate = jnp.clip(q + step, lower, upper)
