@@ -41,8 +41,11 @@ from jax.experimental.pallas import triton as plgpu
 from lspb_jax.sample import Sample
 from lspb_jax.types import Plan
 
-BLOCK_SAMPLES = 256
-"""Samples per program (a power of two)."""
+BLOCK_SAMPLES = 128
+"""Samples per program (a power of two). 128 with 4 warps was the fastest of the five
+configurations measured on an H200 (2026-12-17, J=12, n=5, T=1000, float32): 77% of a fill's
+write rate at B=65536 and 64% at 16384, against 58% and 55% with 256 (BENCHMARKS.md
+section 9)."""
 NUM_WARPS = 4
 """Warps per program."""
 MAX_JOINTS = 128
