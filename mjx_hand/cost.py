@@ -47,8 +47,9 @@ chaotic: BENCHMARKS.md section 13). Without ``smooth`` the default is
 unbounded.
 
 ``total = sum(weights[name] * term)``. A diverged element costs
-``diverged_penalty`` with zero gradient (20 with ``smooth``, 1e3 without). ``Cost.drift`` is the unsmoothed
-drift [m] between arrival and the end, to report success beside the cost.
+``diverged_penalty`` with zero gradient (20 with ``smooth``, 1e3 without).
+``Cost.drift`` is the unsmoothed drift [m] between arrival and the end, to
+report success beside the cost.
 """
 
 from __future__ import annotations

@@ -226,16 +226,15 @@ def gradient_descent(
     central differences at the step's scale (the learning rate) and logs their
     cosine (``extra["cosine"]``, per element; not counted in the budget).
 
-    ``softening``: ``progress -> factor >= 1`` (e.g. :func:`annealed_softening`;
-    ``progress`` in [0, 1): the steps done over ``steps``, or with a ``budget``
-    and a known step cost, the budget spent):
-    the gradient is taken with every contact that many times softer,
-    ``loss(durations, accels, factor)`` (pass it to ``Objective.evaluate``'s
-    ``contact_softening``; a traced argument of the one compiled step). Every
-    iterate is then scored on the model as it is by ``forward`` (required),
-    and that is the value recorded, its cost included in the step's
-    (one forward evaluation more per step; ``extra["softening"]``: the factor
-    per step).
+    ``softening``: ``progress -> factor >= 1`` (e.g. :func:`annealed_softening`),
+    ``progress`` in [0, 1] being the steps done over ``steps``, or with a
+    ``budget`` and a known step cost the budget spent. The gradient is then
+    taken with every contact that many times softer: ``loss(durations, accels,
+    factor)``, to pass on to ``Objective.evaluate``'s ``contact_softening`` (a
+    traced argument of the one compiled step). The values recorded are
+    ``forward``'s (required) on the model as it is, one forward evaluation more
+    per step, counted in the step's cost. ``extra["softening"]``: the factor
+    at each step.
     """
     S, D = starts.shape
     if softening is not None and forward is None:
@@ -298,9 +297,9 @@ def gradient_descent(
 
     z = jnp.asarray(_logit(starts), jnp.float32)
     state = optimizer.init(z) if method == "adam" else jax.vmap(optimizer.init)(z)
-    ratio, step_seconds = rollouts_per_step, []
-    if softening is not None and ratio is not None:
-        ratio = ratio + 1.0  # the scoring forward pass
+    scoring = 0.0 if softening is None else 1.0  # the unsoftened forward pass per step
+    ratio = None if rollouts_per_step is None else rollouts_per_step + scoring
+    step_seconds = []
     compile_clock = time.perf_counter()
     step = step.lower(z, state, factor_at(0)).compile()
     compile_seconds = time.perf_counter() - compile_clock
@@ -322,8 +321,7 @@ def gradient_descent(
         zeroed.append(np.asarray(bad))
         seconds.append(time.perf_counter() - clock)
         if rollouts_per_step is None:
-            ratio = float(np.median(step_seconds)) / float(forward_seconds)
-            ratio += 0.0 if softening is None else 1.0  # the scoring forward pass
+            ratio = float(np.median(step_seconds)) / float(forward_seconds) + scoring
             if budget is not None and (k + 1) * ratio >= budget:
                 break
         if directions and forward is not None and k % probe_every == 0:
