@@ -179,7 +179,6 @@ def _compiled(hand: Hand, config: control.Config, batched: tuple[int, ...] | Non
     (``batched``: the model's per-element leaves, None: one model and qpos for all)."""
     gains = control.position_gains(hand)
     physics_step = _differentiable.step if config.differentiable else mjx.step
-    physics_forward = _differentiable.forward if config.differentiable else mjx.forward
     palm_mocap = hand.palm_mocap_id
     object_qpos = hand.object_qpos_address
     fingertip_bodies = np.asarray(hand.fingertip_body_ids)  # NumPy: _compiled may run under a trace
@@ -192,11 +191,17 @@ def _compiled(hand: Hand, config: control.Config, batched: tuple[int, ...] | Non
     # scans deep: frames, ticks, substeps, the solver's iterations). The gripper's
     # float64 grasp-cost value_and_grad (2-core CPU, jax 0.10.2): traced in 46 s
     # against 66 s with vmap outside, the same values and gradients bitwise.
+    # No forward pass at the start: a step begins with one, computed from qpos, qvel,
+    # ctrl, mocap and the warm start alone, so it would not change a bit of the result
+    # (checked bitwise on the gripper and the default hand, values and float64
+    # gradients). It saves one forward pass per rollout, not compile time: the default
+    # hand's rollout compiled in 18.4-18.7 s with it and 19.0-20.7 s without (2-core
+    # CPU, XLA -O0, alternating runs), the traced MJX functions being shared.
     def start(model, plan, base):
         data = mjx.make_data(model)
         qpos = hand.full_qpos(plan.points[0, :J], base)
         data = data.replace(qpos=qpos, ctrl=data.ctrl.at[hand.actuator_ids].set(plan.points[0, :J]))
-        return physics_forward(model, data), lspb_jax.realtime_init(plan)
+        return data, lspb_jax.realtime_init(plan)
 
     def reference(plan, state, ctrl, mocap0, time):
         sample, state = advance(plan, state, time)
