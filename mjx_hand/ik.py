@@ -4,8 +4,8 @@
 (the seed). Given fingertip target positions, find the actuated joint angles
 ``q (..., J)`` that put each fingertip site on its target, within the joint
 ranges. Each iteration runs MJX forward kinematics, takes the fingertip
-Jacobian by forward-mode autodiff, and makes a damped least-squares
-(Levenberg-Marquardt) step::
+Jacobian from the joints' world axes and anchors (as ``mj_jacSite``), and
+makes a damped least-squares (Levenberg-Marquardt) step::
 
     dq = (J^T J + lambda^2 I)^-1 J^T e,   q <- clip(q + dq, ranges)
 
@@ -166,43 +166,79 @@ def solve_ik(
     return IKResult(*(x.reshape(*batch, *x.shape[1:]) for x in flat))
 
 
+def _joint_chain(hand: Hand) -> tuple[np.ndarray, np.ndarray]:
+    """The one-dof joints (hinge, slide) the actuated joints move, directly or as coupled
+    followers, and ``d qpos / d q`` of their coordinates: ``(joints (n,), chain (n, J))``."""
+    m = hand.mj_model
+    J = hand.num_joints
+    chain = np.zeros((m.nq, J))
+    chain[hand.qpos_ids, np.arange(J)] = 1.0
+    for target, source, gain in hand.coupled:
+        chain[target] = gain * chain[source]
+    moved = np.flatnonzero(np.any(chain, axis=1))
+    joint_of = {int(m.jnt_qposadr[j]): j for j in range(m.njnt)}
+    joints = np.array([joint_of[int(a)] for a in moved], dtype=int)
+    return joints, chain[moved]
+
+
 @functools.lru_cache(maxsize=32)
 def _solver(hand: Hand, iterations: int):
     """The jitted batched solver for one hand (cached: the hand is hashed by identity)."""
     lower = jnp.asarray(hand.joint_ranges[:, 0])
     upper = jnp.asarray(hand.joint_ranges[:, 1])
+    m = hand.mj_model
+    joints, chain = _joint_chain(hand)
+    hinge = m.jnt_type[joints] == mujoco.mjtJoint.mjJNT_HINGE  # else slide (one-dof)
+    # moves[f, k]: joint k's body is fingertip f's site's body or one of its ancestors.
+    moves = np.zeros((hand.num_fingertips, len(joints)), bool)
+    for f, site in enumerate(hand.fingertip_site_ids):
+        body = int(m.site_bodyid[site])
+        while body > 0:
+            moves[f] |= m.jnt_bodyid[joints] == body
+            body = int(m.body_parentid[body])
 
-    def positions(model, q, base):
+    def kinematics(model, q, base):
+        """Fingertip positions (3F,) at ``q`` and their Jacobian (3F, J) from the joints'
+        world axes and anchors (exact: each hinge moves a point by ``axis x (point -
+        anchor)``, each slide along its axis). One kinematics pass, no autodiff: the
+        program traces and compiles faster than with ``jacfwd``."""
         data = mjx.make_data(model).replace(qpos=hand.full_qpos(q, base))
-        return mjx.kinematics(model, data).site_xpos[hand.fingertip_site_ids]
+        data = mjx.kinematics(model, data)
+        tips = data.site_xpos[hand.fingertip_site_ids]  # (F, 3)
+        axis, anchor = data.xaxis[joints], data.xanchor[joints]  # (n, 3)
+        turn = jnp.cross(axis[None], tips[:, None] - anchor[None])  # (F, n, 3)
+        columns = jnp.where(hinge[None, :, None], turn, axis[None])
+        columns = jnp.where(moves[..., None], columns, 0.0)
+        jac = jnp.einsum("fnk,nj->fkj", columns, jnp.asarray(chain, tips.dtype))
+        return tips.reshape(-1), jac.reshape(-1, hand.num_joints)
 
     def one(model, target, q, base, damping):
-        def error(q):
-            return (target - positions(model, q, base)).reshape(-1)
-
-        def flat_positions(x):  # (3F,) twice: the Jacobian's function and its value
-            reached = positions(model, x, base).reshape(-1)
-            return reached, reached
+        target = target.reshape(-1)
 
         def iterate(carry, _):
-            q, lam = carry
-            # One forward-mode pass gives the Jacobian and the positions it is taken at.
-            jac, reached = jax.jacfwd(flat_positions, has_aux=True)(q)
-            e = target.reshape(-1) - reached
+            # The carry holds q's positions and Jacobian: one kinematics pass per iteration
+            # (the candidate's), whose result is the next iteration's when it is accepted.
+            q, lam, reached, jac = carry
+            e = target - reached
             normal = jac.T @ jac + jnp.square(lam) * jnp.eye(q.shape[0], dtype=q.dtype)
             step = jnp.linalg.solve(normal, jac.T @ e)
             candidate = jnp.clip(q + step, lower, upper)
-            better = jnp.sum(jnp.square(error(candidate))) < jnp.sum(jnp.square(e))
+            at, jac_at = kinematics(model, candidate, base)
+            better = jnp.sum(jnp.square(target - at)) < jnp.sum(jnp.square(e))
             # Accept and relax the damping, or reject and raise it (Levenberg-Marquardt).
-            q = jnp.where(better, candidate, q)
+            q, reached, jac = (
+                jnp.where(better, new, old)
+                for new, old in ((candidate, q), (at, reached), (jac_at, jac))
+            )
             lam = jnp.where(better, lam * 0.5, lam * 4.0)
-            return (q, jnp.clip(lam, 1e-6, 10.0)), None
+            return (q, jnp.clip(lam, 1e-6, 10.0), reached, jac), None
 
-        (q, _), _ = jax.lax.scan(
-            iterate, (jnp.clip(q, lower, upper), damping), None, length=iterations
+        q = jnp.clip(q, lower, upper)
+        (q, _, reached, _), _ = jax.lax.scan(
+            iterate, (q, damping, *kinematics(model, q, base)), None, length=iterations
         )
-        reached = positions(model, q, base)
-        return q, jnp.linalg.norm(target - reached, axis=-1), reached
+        reached = reached.reshape(-1, 3)
+        return q, jnp.linalg.norm(target.reshape(-1, 3) - reached, axis=-1), reached
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, None, None)))
 
@@ -229,15 +265,9 @@ def _solve_mujoco(hand, targets, frame, q_init, iterations, damping, qpos) -> IK
     start = np.broadcast_to(start, (*batch, J)).reshape(-1, J)
     lower, upper = np.asarray(hand.joint_ranges, np.float64).T
     sites = np.asarray(hand.fingertip_site_ids)
-    # d qpos / d q (nq, J): the actuated joints, and coupled joints following their sources.
-    chain = np.zeros((m.nq, J))
-    chain[hand.qpos_ids, np.arange(J)] = 1.0
-    for target, source, gain in hand.coupled:
-        chain[target] = gain * chain[source]
-    moved = np.flatnonzero(np.any(chain, axis=1))  # qpos of one-dof joints (hinge, slide)
-    dof_of = {int(m.jnt_qposadr[j]): int(m.jnt_dofadr[j]) for j in range(m.njnt)}
-    dofs = np.array([dof_of[int(a)] for a in moved])
-    chain = chain[moved]
+    # d qpos / d q: the actuated joints, and coupled joints following their sources.
+    joints, chain = _joint_chain(hand)
+    dofs = m.jnt_dofadr[joints]
     jacp = np.zeros((3, m.nv))
 
     def positions(q):
