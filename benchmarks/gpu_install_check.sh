@@ -1,17 +1,34 @@
 #!/usr/bin/env bash
 # On a GPU machine with a CUDA JAX already installed (the device machine: jax 0.11.2):
-# install this package from local wheels (.whl/, no index) as the README's GPU line
-# does, check that pip kept the machine's JAX, then run the demo and the gradient row.
-# Each part writes to $OUT as soon as it ends.
+# install this package as the README's GPU line does (no constraints file), offline
+# from local wheels (WHEELS, default .whl/), check that pip kept the machine's JAX,
+# then run the demo. Where the system Python refuses pip (PEP 668, "externally
+# managed"), it installs into a venv that sees the system's packages
+# (--system-site-packages), which keeps that JAX too. Each part writes to $OUT as
+# soon as it ends.
 set -u
 OUT=${OUT:-gpu-out}
+WHEELS=${WHEELS:-.whl}
 mkdir -p "$OUT"
-python3 -c "import jax; print('before:', jax.__version__, jax.devices())" > "$OUT/jax.txt" 2>&1
-python3 -m pip install --no-index --find-links .whl -e . > "$OUT/install.txt" 2>&1
-echo "pip rc=$?" >> "$OUT/install.txt"
-python3 -c "import jax, mujoco, mjx_hand; print('after:', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" >> "$OUT/jax.txt" 2>&1
+PY=python3
+$PY -c "import jax; print('before:', jax.__version__, jax.devices())" > "$OUT/jax.txt" 2>&1
 start=$SECONDS
-timeout "${DEMO_SECONDS:-240}" python3 -u experiments/demo.py --out /tmp/results --name demo > "$OUT/demo.txt" 2>&1
+$PY -m pip install --no-index --find-links "$WHEELS" -e ".[plot]" > "$OUT/install.txt" 2>&1
+rc=$?
+echo "system pip rc=$rc in $((SECONDS - start)) s" >> "$OUT/install.txt"
+if [ $rc -ne 0 ] && grep -q "externally-managed" "$OUT/install.txt"; then
+  start=$SECONDS
+  python3 -m venv --system-site-packages /tmp/lspb-gpu-venv >> "$OUT/install.txt" 2>&1
+  PY=/tmp/lspb-gpu-venv/bin/python
+  $PY -m pip install --no-index --find-links "$WHEELS" -e ".[plot]" >> "$OUT/install.txt" 2>&1
+  rc=$?
+  echo "venv (--system-site-packages) pip rc=$rc in $((SECONDS - start)) s" >> "$OUT/install.txt"
+fi
+$PY -c "import jax, mujoco, mujoco.mjx, mjx_hand; print('after:', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__, 'backend', mjx_hand.default_backend())" >> "$OUT/jax.txt" 2>&1
+$PY -m pip list 2>/dev/null | grep -i -E "^(jax|jaxlib|jax-cuda|mujoco|optax|numpy|scipy) " >> "$OUT/jax.txt"
+start=$SECONDS
+timeout "${DEMO_SECONDS:-200}" $PY -u experiments/demo.py --out /tmp/results --name demo > "$OUT/demo.txt" 2>&1
 echo "demo rc=$? in $((SECONDS - start)) s" >> "$OUT/demo.txt"
 cp /tmp/results/demo/metrics.json "$OUT/demo_metrics.json" 2>/dev/null
 cp /tmp/results/demo/env.json "$OUT/demo_env.json" 2>/dev/null
+exit 0

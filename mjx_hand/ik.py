@@ -16,8 +16,8 @@ number of iterations, so the solve is one jit-compiled program that
 ``backend="mujoco"`` runs the same iterations in C MuJoCo (float64,
 ``mj_kinematics`` and ``mj_jacSite``): nothing to compile, so a one-off
 solve (a task's via points, :func:`mjx_hand.default_task`) takes
-milliseconds instead of the MJX program's tens of seconds of tracing and
-compiling on a CPU. The two agree to solver tolerance (tests/test_default_hand.py).
+milliseconds instead of the MJX program's tracing and compiling (about 13 s
+for the default hand on a 2-core CPU at XLA -O0). The two agree to solver tolerance (tests/test_default_hand.py).
 """
 
 from __future__ import annotations
