@@ -22,6 +22,8 @@ over.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
@@ -63,7 +65,14 @@ def exact_via_points(
     if not 0.0 < pass_fraction < 0.5:
         raise ValueError(f"pass_fraction = {pass_fraction} must be in (0, 0.5)")
     exact = (False,) + exact[1:-1] + (False,)
+    return _insert(points, durations, accels, exact, float(pass_fraction))
 
+
+# Jitted: an eager call runs one compiled program per shape, not dozens of dispatches.
+@functools.partial(jax.jit, static_argnames=("exact", "pass_fraction"))
+def _insert(points, durations, accels, exact: tuple[bool, ...], pass_fraction: float):
+    """:func:`exact_via_points` on checked arguments (``exact``: n flags, ends False)."""
+    n = points.shape[-2]
     chords = (points[..., 1:, :] - points[..., :-1, :]) / durations[..., :, None]  # (..., n-1, J)
     offsets = {}
     for k in range(1, n - 1):

@@ -28,6 +28,8 @@ feasible; this parametrization does not reach them.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
@@ -35,16 +37,20 @@ from jax.typing import ArrayLike
 from lspb_jax.via import end_blend
 
 
+# Jitted: an eager call runs one compiled program per shape, not dozens of dispatches.
+@jax.jit
 def durations_from_params(params: ArrayLike, *, min_duration: float = 1e-3) -> jax.Array:
     """``(..., n-1)`` durations [s] ``min_duration + softplus(params)``, always positive."""
     return min_duration + jax.nn.softplus(jnp.asarray(params))
 
 
+@jax.jit
 def durations_to_params(durations: ArrayLike, *, min_duration: float = 1e-3) -> jax.Array:
     """Inverse of :func:`durations_from_params` (durations must exceed ``min_duration``)."""
     return _inverse_softplus(jnp.asarray(durations) - min_duration)
 
 
+@functools.partial(jax.jit, static_argnames="blend_fraction")
 def accel_bounds(
     points: ArrayLike,
     durations: ArrayLike,
@@ -96,6 +102,7 @@ def accel_bounds(
     return jnp.concatenate([ends[..., :1, :], interior, ends[..., 1:, :]], axis=-2)
 
 
+@functools.partial(jax.jit, static_argnames="blend_fraction")
 def accels_from_params(
     points: ArrayLike,
     durations: ArrayLike,
@@ -132,6 +139,7 @@ def accels_from_params(
     return jnp.concatenate([end_accels[..., :1, :], interior, end_accels[..., 1:, :]], axis=-2)
 
 
+@functools.partial(jax.jit, static_argnames="blend_fraction")
 def accels_to_params(
     points: ArrayLike,
     durations: ArrayLike,
