@@ -29,6 +29,7 @@ fingertips.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import os
 from typing import NamedTuple
@@ -91,7 +92,8 @@ def cpu_rollout(
 
     Args:
       chunk_size: elements per call of ``mujoco.rollout`` (default: what
-        256 MiB of recorded steps holds).
+        128 MiB of recorded steps holds); the next chunk runs while the last
+        one is recorded.
       num_threads: threads (default :func:`threads`).
       reference: optional ``(q, qd)``, each ``(..., ticks, J)``: the plan
         evaluated at every tick's start (:func:`mjx_hand.control.tick_times`),
@@ -136,22 +138,34 @@ def cpu_rollout(
     )
     num_threads = threads() if num_threads is None else int(num_threads)
     nstep = config.num_ticks * config.substeps
-    if chunk_size is None:
-        chunk_size = max(num_threads, int(2**28 // (8 * nstep * cpu_values_per_step(hand))))
+    if chunk_size is None:  # two chunks are alive at once: one recorded, one running
+        chunk_size = max(num_threads, int(2**27 // (8 * nstep * cpu_values_per_step(hand))))
     records = _Records.empty(hand, config, count)
     datas = [mujoco.MjData(m) for _ in range(num_threads)]
-    with mujoco.rollout.Rollout(nthread=num_threads) as pool:
-        for begin in range(0, count, chunk_size):
-            end = min(begin + chunk_size, count)
-            steps = np.repeat(controls[begin:end], config.substeps, axis=1)
-            state, sensors = pool.rollout(
-                models[begin:end],
-                datas,
-                initial[begin:end],
-                steps,
-                control_spec=spec,
-                initial_warmstart=np.zeros((end - begin, m.nv)),
-            )
+    chunks = [(begin, min(begin + chunk_size, count)) for begin in range(0, count, chunk_size)]
+
+    def physics(begin, end):
+        steps = np.repeat(controls[begin:end], config.substeps, axis=1)
+        return pool.rollout(
+            models[begin:end],
+            datas,
+            initial[begin:end],
+            steps,
+            control_spec=spec,
+            initial_warmstart=np.zeros((end - begin, m.nv)),
+        )
+
+    # mujoco.rollout releases the GIL: the next chunk's physics runs on the pool while
+    # this thread records the last one, so the threads do not wait for the recording.
+    with (
+        mujoco.rollout.Rollout(nthread=num_threads) as pool,
+        concurrent.futures.ThreadPoolExecutor(max_workers=1) as runner,
+    ):
+        pending = runner.submit(physics, *chunks[0]) if chunks else None
+        for k, (begin, end) in enumerate(chunks):
+            state, sensors = pending.result()
+            if k + 1 < len(chunks):
+                pending = runner.submit(physics, *chunks[k + 1])
             records.fill(
                 slice(begin, end),
                 hand,
@@ -164,6 +178,7 @@ def cpu_rollout(
                 q_ref[begin:end],
                 models[begin:end],
             )
+            del state, sensors
     out = records.as_rollout(config)
     return Rollout(out.time, *(x.reshape(*batch, *x.shape[1:]) for x in out[1:]))
 
