@@ -17,7 +17,8 @@ number of iterations, so the solve is one jit-compiled program that
 ``mj_kinematics`` and ``mj_jacSite``): nothing to compile, so a one-off
 solve (a task's via points, :func:`mjx_hand.default_task`) takes
 milliseconds instead of the MJX program's tracing and compiling (about 13 s
-for the default hand on a 2-core CPU at XLA -O0). The two agree to solver tolerance (tests/test_default_hand.py).
+for the default hand on a 2-core CPU at XLA -O0). The two agree to solver
+tolerance (tests/test_default_hand.py).
 """
 
 from __future__ import annotations
@@ -181,11 +182,12 @@ def _joint_chain(hand: Hand) -> tuple[np.ndarray, np.ndarray]:
     return joints, chain[moved]
 
 
-@functools.lru_cache(maxsize=32)
-def _solver(hand: Hand, iterations: int):
-    """The jitted batched solver for one hand (cached: the hand is hashed by identity)."""
-    lower = jnp.asarray(hand.joint_ranges[:, 0])
-    upper = jnp.asarray(hand.joint_ranges[:, 1])
+def fingertip_jacobian(hand: Hand):
+    """``(model, q (J,), base (nq,)) -> (positions (3F,), Jacobian (3F, J))``: the
+    fingertip sites at actuated angles ``q`` and their derivative, from one MJX
+    kinematics pass: each hinge moves a point by ``axis x (point - anchor)``, each
+    slide along its axis (as ``mj_jacSite``), coupled joints through their gains.
+    Unbatched and unjitted; exact, and cheaper to trace and compile than ``jacfwd``."""
     m = hand.mj_model
     joints, chain = _joint_chain(hand)
     hinge = m.jnt_type[joints] == mujoco.mjtJoint.mjJNT_HINGE  # else slide (one-dof)
@@ -198,10 +200,6 @@ def _solver(hand: Hand, iterations: int):
             body = int(m.body_parentid[body])
 
     def kinematics(model, q, base):
-        """Fingertip positions (3F,) at ``q`` and their Jacobian (3F, J) from the joints'
-        world axes and anchors (exact: each hinge moves a point by ``axis x (point -
-        anchor)``, each slide along its axis). One kinematics pass, no autodiff: the
-        program traces and compiles faster than with ``jacfwd``."""
         data = mjx.make_data(model).replace(qpos=hand.full_qpos(q, base))
         data = mjx.kinematics(model, data)
         tips = data.site_xpos[hand.fingertip_site_ids]  # (F, 3)
@@ -211,6 +209,16 @@ def _solver(hand: Hand, iterations: int):
         columns = jnp.where(moves[..., None], columns, 0.0)
         jac = jnp.einsum("fnk,nj->fkj", columns, jnp.asarray(chain, tips.dtype))
         return tips.reshape(-1), jac.reshape(-1, hand.num_joints)
+
+    return kinematics
+
+
+@functools.lru_cache(maxsize=32)
+def _solver(hand: Hand, iterations: int):
+    """The jitted batched solver for one hand (cached: the hand is hashed by identity)."""
+    lower = jnp.asarray(hand.joint_ranges[:, 0])
+    upper = jnp.asarray(hand.joint_ranges[:, 1])
+    kinematics = fingertip_jacobian(hand)
 
     def one(model, target, q, base, damping):
         target = target.reshape(-1)

@@ -7,9 +7,11 @@ the batch costs no more to compile than one plan.
 """
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import x64_enabled
 
 import lspb_jax
 import mjx_hand
@@ -287,3 +289,31 @@ def test_cpu_backend_agrees_with_mjx_on_64_closings(hand, grasp, grasp_on_cpu):
     cpu32 = cpu._replace(**{f: np.asarray(getattr(cpu, f), np.float32) for f in cpu._fields[:-1]})
     cost_cpu = np.asarray(mjx_hand.grasp_cost(planned, cpu32, targets).total)
     np.testing.assert_allclose(cost_cpu, cost_mjx, rtol=1e-3)
+
+
+@pytest.mark.parametrize("tendon", [False, True], ids=["default", "tendon-coupled"])
+def test_ik_jacobian_matches_central_differences(hand, tendon):
+    """The MJX IK's Jacobian (from the joints' axes and anchors, coupled joints through their
+    gains) against float64 central differences of C MuJoCo's kinematics at random angles."""
+    hand = mjx_hand.Hand.load(tendon=True) if tendon else hand
+    m, d = hand.mj_model, mujoco.MjData(hand.mj_model)
+    lower, upper = hand.joint_ranges[:, 0], hand.joint_ranges[:, 1]
+    q = np.random.default_rng(4).uniform(lower, upper)
+    with jax.numpy_rank_promotion("allow"):
+        tips, jac = jax.jit(mjx_hand.ik.fingertip_jacobian(hand))(
+            hand.model, jnp.asarray(q, jnp.float32), jnp.asarray(hand.qpos0)
+        )
+
+    def positions(x):
+        with x64_enabled():  # float32 angles would round the 1e-6 steps by several %
+            d.qpos[:] = np.asarray(hand.full_qpos(jnp.asarray(x, jnp.float64)))
+        mujoco.mj_kinematics(m, d)
+        return d.site_xpos[hand.fingertip_site_ids].reshape(-1).copy()
+
+    h = 1e-6
+    columns = [
+        (positions(q + h * np.eye(len(q))[j]) - positions(q - h * np.eye(len(q))[j])) / (2 * h)
+        for j in range(len(q))
+    ]
+    np.testing.assert_allclose(np.asarray(tips), positions(q), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(jac), np.stack(columns, axis=-1), atol=2e-5)

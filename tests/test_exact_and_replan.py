@@ -169,3 +169,17 @@ def test_replan_bad_input():
         jnp.array([0.0, jnp.nan])
     )
     np.testing.assert_array_equal(planned.feasible, [True, False])
+
+
+def test_exact_flags_as_a_list_or_a_tuple():
+    """``exact`` given as a list (not hashable) works and matches the tuple; a wrong count
+    of flags is refused."""
+    points = np.array([[0.0], [1.0], [0.5], [2.0]])
+    durations = np.array([1.0, 1.0, 1.0])
+    as_list = lspb_jax.exact_via_points(points, durations, 50.0, [False, True, False, False])
+    as_tuple = lspb_jax.exact_via_points(points, durations, 50.0, (False, True, False, False))
+    assert as_list[0].shape == (6, 1)
+    for a, b in zip(as_list, as_tuple, strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="exact has 3 flags; expected one per via point, n = 4"):
+        lspb_jax.exact_via_points(points, durations, 50.0, [False, True, False])

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from strategies import plan_inputs
@@ -105,3 +106,18 @@ def test_gradients_finite_with_joints_at_rest():
         assert np.all(np.isfinite(np.asarray(g)))
     jacobian = jax.jacrev(lambda d: lspb_jax.accel_bounds(points, d))(durations)
     assert np.all(np.isfinite(np.asarray(jacobian)))
+
+
+def test_eager_calls_run_one_program_per_shape_and_still_check_arguments():
+    """The maps are jitted: eager calls with new values and the same shapes reuse one
+    compiled program; a bad blend_fraction is still refused by name."""
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-1, 1, (2, 4, 3)).astype(np.float32)
+    durations = np.full((2, 3), 0.5, np.float32)
+    before = lspb_jax.accels_from_params._cache_size()
+    first = lspb_jax.accels_from_params(points, durations, np.zeros((2, 4, 3), np.float32))
+    second = lspb_jax.accels_from_params(2 * points, durations, np.ones((2, 4, 3), np.float32))
+    assert lspb_jax.accels_from_params._cache_size() == before + 1
+    assert not np.array_equal(first, second)
+    with pytest.raises(ValueError, match=r"blend_fraction = 0.9 must be in \(0, 2/3\]"):
+        lspb_jax.accel_bounds(points, durations, blend_fraction=0.9)
