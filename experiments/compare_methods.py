@@ -49,7 +49,8 @@ def main(argv=None):
     p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 16; 200)")
     p.add_argument("--regimes", default="2d,full")
     p.add_argument("--methods", default="grid,random,cem,gradient")
-    p.add_argument("--population", type=int, default=8, help="CEM samples per generation")
+    p.add_argument("--population", type=int, default=8,
+                   help="CEM samples per generation, and random search's per round (per seed)")  # fmt: skip
     p.add_argument("--starts", type=int, default=1, help="gradient starts per seed")
     p.add_argument("--learning-rate", type=float, default=0.3)
     p.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam",
@@ -120,7 +121,7 @@ def run(args, folder):
                 result = search.grid(forward, space, budget)
             elif method == "random":
                 result = search.random_search(
-                    forward, space, args.seeds, budget, batch=8, seed=args.seed
+                    forward, space, args.seeds, budget, batch=args.population, seed=args.seed
                 )
             elif method == "cem":
                 result = search.cross_entropy(
@@ -134,6 +135,11 @@ def run(args, folder):
                 f"# {method}: best {np.median(result.best[:, -1]):.5g} (median over seeds)",
                 flush=True,
             )
+            # Written as each method ends, so a run cut short keeps what it finished.
+            out[method] = summarize(result, reference["best"], count)
+            out[method]["wall_seconds_with_compile"] = walls[method]
+            metrics["regimes"][regime] = {**out, "partial": True}
+            _common.write_json(os.path.join(folder, "metrics.json"), metrics)
         # Best known: the reference runs, or anything a method found below them.
         best = min([reference["best"]] + [float(np.min(r.best)) for r in results.values()])
         out["best_known_all"] = best

@@ -164,8 +164,10 @@ def test_grasp_gradient_matches_finite_differences_sane_and_isolated(capsys):
       to 1.5e-2 (the physics is only piecewise smooth; measured 2026-12-17, XLA -O0, via
       points from the C MuJoCo IK: 0.49% and 0.91% for the durations, 0.31% for theta,
       0.17% for the points);
-    - element 1 opens the fingers away from the cube (no hand contact): a random direction
-      in its ``theta``, to 1e-4;
+    - element 1 opens the fingers away from the cube (no hand contact), the two fingers
+      unlike each other: a random direction in its ``theta``, to 1e-4 (mirror-symmetric
+      openings put ``tracking``, a max over joints, at a tie: the gradient there was 9%
+      off for that term on an AMD EPYC, 2026-12-17, and 1e-4 passed elsewhere by luck);
     - the gradient is finite and of sane size;
     - a plan too long for the rollout costs the penalty, with a zero gradient;
     - element 0 poisoned (a NaN reference, so its rollout diverges): its gradient is zero,
@@ -176,7 +178,9 @@ def test_grasp_gradient_matches_finite_differences_sane_and_isolated(capsys):
         task = mjx_hand.default_task(hand, durations=(0.1, 0.1))
         objective = mjx_hand.Objective.create(hand, task, hold=0.05)
         opening = task.points.astype(np.float64)
-        opening[1:] = opening[0] + np.array([[-0.1, 0.0, -0.1, 0.0], [-0.2, -0.1, -0.2, -0.1]])
+        # Not mirror-symmetric: with the fingers' errors equal, the tracking term's max over
+        # joints would sit at a tie (a kink), where rounding picks the branch autodiff takes.
+        opening[1:] = opening[0] + np.array([[-0.1, 0.0, -0.13, 0.02], [-0.2, -0.1, -0.26, -0.05]])
         points = jnp.asarray(np.stack([task.points.astype(np.float64), opening]))
         durations = jnp.asarray(np.stack([task.durations, task.durations]), jnp.float64)
         accels = jnp.asarray(np.stack([task.accels, task.accels]), jnp.float64) * 1.3
