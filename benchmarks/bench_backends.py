@@ -4,10 +4,15 @@ On the embedded hand's default task (the demo's objective: close, lift 6 cm,
 hold), for each batch size ``B``:
 
 - **raw** ``mujoco.rollout``: the hand's model, ``B`` elements of the
-  objective's number of physics steps from its initial state, controls built
-  beforehand, a persistent pool of every thread (the baseline);
+  objective's number of physics steps from its initial state (warm start
+  zero, as the backend's), controls built beforehand, a persistent pool of
+  every thread (the baseline);
 - ``Objective(backend="mujoco")``: plan, reference at every tick, controls,
-  ``mujoco.rollout`` with the recording sensors, grasp cost;
+  ``mujoco.rollout`` with the recording sensors, grasp cost. Raw and backend
+  calls alternate, ``--repeats`` rounds of one each after a warm-up; the
+  throughput ratio is the median over rounds of raw's time over the
+  backend's (this 2-core machine's speed drifts by more than the effect
+  within minutes), the times the best of each;
 - ``Objective(backend="mjx")``: the first call (compile included) and the
   best later one.
 
@@ -50,9 +55,9 @@ def settings(task, batch, seed=0):
     return durations, (task.accels * factor).astype(np.float32)
 
 
-def raw_rollout(hand, objective, durations, accels, pool, repeats):
-    """Best wall time [s] of the bare ``mujoco.rollout`` of the same plans' open-loop inputs
-    (built beforehand, not timed), on the hand's own model (no recording sensors)."""
+def raw_rollout(hand, objective, durations, accels, pool):
+    """A call of the bare ``mujoco.rollout`` of the same plans' open-loop inputs (built
+    here, not timed), on the hand's own model (no recording sensors)."""
     planned = jax.jit(lspb_jax.plan)(
         objective.points[None].repeat(len(durations), 0), durations, accels
     )
@@ -66,20 +71,33 @@ def raw_rollout(hand, objective, durations, accels, pool, repeats):
     controls = np.repeat(inputs.controls, config.substeps, axis=1)
     m = hand.mj_model
     datas = [mujoco.MjData(m) for _ in range(threads())]
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
+    warmstart = np.zeros((len(durations), m.nv))  # as the backend starts
+
+    def call():
         pool.rollout([m] * len(durations), datas, inputs.initial, controls,
-                     control_spec=inputs.control_spec)  # fmt: skip
-        best = min(best, time.perf_counter() - start)
-    return best
+                     control_spec=inputs.control_spec, initial_warmstart=warmstart)  # fmt: skip
+
+    return call
+
+
+def alternating(first, second, rounds: int) -> tuple[np.ndarray, np.ndarray]:
+    """Wall times [s] of ``rounds`` rounds of one ``first()`` then one ``second()`` call: a
+    machine whose speed drifts slows both alike within a round."""
+    times = np.zeros((2, rounds))
+    for r in range(rounds):
+        for k, fn in enumerate((first, second)):
+            start = time.perf_counter()
+            jax.block_until_ready(fn())
+            times[k, r] = time.perf_counter() - start
+    return times[0], times[1]
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--batches", default="64,1024")
     p.add_argument("--mjx-max-batch", type=int, default=1024)
-    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=3,
+                   help="alternating rounds of raw and backend calls per batch size")  # fmt: skip
     p.add_argument("--sweep", type=int, default=64, help="settings in the end-to-end sweep (k^2)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
@@ -104,12 +122,18 @@ def main(argv=None):
     with mj_rollout.Rollout(nthread=threads()) as pool:
         for batch in [int(b) for b in args.batches.split(",")]:
             durations, accels = settings(task, batch)
-            raw = raw_rollout(hand, base, durations, accels, pool, args.repeats)
-            cpu_first, cpu = first_and_best(
-                lambda d=durations, a=accels: on["mujoco"](d, a).cost.total, args.repeats
-            )
+            raw_call = raw_rollout(hand, base, durations, accels, pool)
+            backend_call = lambda d=durations, a=accels: on["mujoco"](d, a).cost.total  # noqa: E731
+            start = time.perf_counter()
+            jax.block_until_ready(backend_call())  # its programs compile here
+            cpu_first = time.perf_counter() - start
+            raw_call()  # the pool's threads and pages warm
+            raws, cpus = alternating(raw_call, backend_call, args.repeats)
+            raw, cpu = float(np.min(raws)), float(np.min(cpus))
+            ratio = float(np.median(raws / cpus))  # per round, then the median
             row = {"batch": batch, "raw_mujoco_s": raw, "mujoco_first_s": cpu_first, "mujoco_s": cpu,
-                   "mujoco_over_raw_throughput": raw / cpu,
+                   "mujoco_over_raw_throughput": ratio,
+                   "mujoco_over_raw_per_round": (raws / cpus).tolist(),
                    "raw_msteps_per_s": batch * steps / raw / 1e6}  # fmt: skip
             if batch <= args.mjx_max_batch:
                 first, best = first_and_best(
@@ -123,9 +147,7 @@ def main(argv=None):
                 if "mjx_s" in row
                 else "not run | - | -"
             )
-            print(
-                f"| {batch} | {raw:.3f} | {cpu:.3f} | {raw / cpu:.3f} | {mjx_cells} |", flush=True
-            )
+            print(f"| {batch} | {raw:.3f} | {cpu:.3f} | {ratio:.3f} | {mjx_cells} |", flush=True)
 
     # The 64-setting sweep, cold on each backend (fresh objectives: nothing compiled for them).
     side = int(round(np.sqrt(args.sweep)))

@@ -20,7 +20,11 @@ Terms, each a non-negative scalar per batch element (``...``):
   it is bounded: ``s^2 x / (s^2 + x)`` of the squared drift ``x``, about ``x``
   below ``s`` and at most ``s^2``, so a dropped object costs about the same
   wherever it lands (where it lands is chaotic: BENCHMARKS.md section 13).
-- ``tracking``: mean squared tracking error [rad^2] over the rollout.
+- ``tracking``: mean over the rollout of the squared tracking error [rad^2],
+  the largest joint's (``Rollout.tracking_error``). A max over joints has a
+  kink wherever two joints' errors cross; a mirror-symmetric hand moved
+  symmetrically sits on one, and there the gradient is the branch rounding
+  picks (BENCHMARKS.md section 14).
 - ``effort``: mean sum of squared actuator forces over the rollout.
 - ``duration``: the plan's total duration [s].
 - ``reach``: mean over fingertips of the squared gap [m^2] from the
