@@ -17,6 +17,6 @@ PY=$(cat /tmp/lspb-python)
 nvidia-smi --query-gpu=name,memory.total --format=csv > "$OUT/gpu.txt" 2>&1
 start=$SECONDS
 $PY -u experiments/compare_methods.py --regimes full --methods "$METHODS" --seeds 16 \
-  --population 32 --starts 8 --objects 8 --held-out 64 --budget 512 \
+  --population 32 --starts 8 --objects 8 --held-out 64 --budget "${BUDGET:-512}" \
   --reference "${REFERENCE:-256}" --out "$OUT" --name "$NAME" > "$OUT/$NAME.txt" 2>&1
 echo "compare_methods rc=$? in $((SECONDS - start)) s" >> "$OUT/$NAME.txt"
