@@ -40,7 +40,7 @@ from mujoco import rollout as mj_rollout
 
 import lspb_jax
 import mjx_hand
-from benchmarks.timing import first_and_best
+from benchmarks.timing import alternating, first_and_best
 from mjx_hand import control
 from mjx_hand.cpu_rollout import open_loop_inputs, threads
 from mjx_hand.objective import Objective
@@ -78,18 +78,6 @@ def raw_rollout(hand, objective, durations, accels, pool):
                      control_spec=inputs.control_spec, initial_warmstart=warmstart)  # fmt: skip
 
     return call
-
-
-def alternating(first, second, rounds: int) -> tuple[np.ndarray, np.ndarray]:
-    """Wall times [s] of ``rounds`` rounds of one ``first()`` then one ``second()`` call: a
-    machine whose speed drifts slows both alike within a round."""
-    times = np.zeros((2, rounds))
-    for r in range(rounds):
-        for k, fn in enumerate((first, second)):
-            start = time.perf_counter()
-            jax.block_until_ready(fn())
-            times[k, r] = time.perf_counter() - start
-    return times[0], times[1]
 
 
 def main(argv=None):

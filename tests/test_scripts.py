@@ -30,3 +30,28 @@ def test_benchmarks_smoke():
     agreement = float(table.rsplit(":", 1)[1])
     assert agreement < 1e-5
     assert "| jitted realtime_step" in run("-m", "benchmarks.bench_realtime", "--smoke")
+
+
+def test_alternating_timing_takes_turns():
+    """bench_backends' ratios come from rounds of one call of each: the calls must alternate,
+    and each round's time must be its own call's (a slow call shows in its own slot only)."""
+    import time
+
+    from benchmarks.timing import alternating
+
+    order = []
+
+    def first():
+        order.append("first")
+
+    def second():
+        order.append("second")
+        if len(order) == 4:  # the second round's second call
+            time.sleep(0.05)
+
+    times_first, times_second = alternating(first, second, 3)
+    assert order == ["first", "second"] * 3
+    assert times_first.shape == times_second.shape == (3,)
+    assert (
+        times_second[1] >= 0.05 and times_first.max() < 0.05 and times_second[[0, 2]].max() < 0.05
+    )
