@@ -111,7 +111,10 @@ def main(argv=None):
         for batch in [int(b) for b in args.batches.split(",")]:
             durations, accels = settings(task, batch)
             raw_call = raw_rollout(hand, base, durations, accels, pool)
-            backend_call = lambda d=durations, a=accels: on["mujoco"](d, a).cost.total  # noqa: E731
+
+            def backend_call(d=durations, a=accels):
+                return on["mujoco"](d, a).cost.total
+
             start = time.perf_counter()
             jax.block_until_ready(backend_call())  # its programs compile here
             cpu_first = time.perf_counter() - start
