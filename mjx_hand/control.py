@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from mjx_hand import _checks
 from mjx_hand.model import Hand
 
 
@@ -85,7 +86,15 @@ def make_config(
     ``plan_end`` is the longest plan's duration [s], or None when it is traced
     (then ``horizon``, and ``lift_start`` when lifting, must be given).
     """
-    substeps = substeps_for(hand, ctrl_dt)
+    substeps = substeps_for(hand, _checks.real("ctrl_dt", ctrl_dt, unit="s"))
+    if horizon is not None:
+        horizon = _checks.real("horizon", horizon, above=0.0, unit="s")
+    stride = _checks.integer("stride", stride)
+    lift_height = _checks.real("lift_height", lift_height, at_least=0.0, unit="m")
+    lift_duration = _checks.real("lift_duration", lift_duration, above=0.0, unit="s")
+    if lift_start is not None:
+        lift_start = _checks.real("lift_start", lift_start, at_least=0.0, unit="s")
+    max_speed = _checks.real("max_speed", max_speed, above=0.0, unit="rad/s or m/s", infinite=True)
     if (lift_height or planned_lift) and hand.palm_mocap_id is None:
         raise ValueError(
             f"{'planned_lift' if planned_lift else 'lift_height'} needs a hand whose palm is a mocap body"

@@ -58,6 +58,7 @@ report success beside the cost.
 
 from __future__ import annotations
 
+import inspect
 from typing import NamedTuple
 
 import jax
@@ -66,6 +67,7 @@ import mujoco
 from jax.typing import ArrayLike
 
 import lspb_jax
+from mjx_hand import _checks
 from mjx_hand.rollout import Rollout
 
 TERMS = ("arrival", "disturbance", "contact", "hold", "tracking", "effort", "duration", "reach")
@@ -111,6 +113,35 @@ class Cost(NamedTuple):
     """name -> (...) each term, unweighted."""
     drift: jax.Array | None = None
     """(...) the object's drift relative to the palm from arrival to the end [m]."""
+
+
+def check_weights(weights: dict) -> dict:
+    """``weights`` as floats; a ValueError for a name not in ``TERMS`` or a weight that is
+    negative or not finite."""
+    unknown = sorted(set(weights) - set(TERMS))
+    if unknown:
+        raise ValueError(f"unknown cost terms {unknown}; the terms are {list(TERMS)}")
+    return {
+        name: _checks.real(f"weights[{name!r}]", w, at_least=0.0) for name, w in weights.items()
+    }
+
+
+def check_options(**options) -> None:
+    """A ValueError for a :func:`grasp_cost` keyword option it does not have, or a value out
+    of its range (the force band's ends, a scale or window that is not positive)."""
+    unknown = sorted(set(options) - set(OPTIONS))
+    if unknown:
+        raise ValueError(f"grasp_cost has no options {unknown}; its options are {list(OPTIONS)}")
+    low = options.get("force_low", OPTIONS["force_low"])
+    _checks.real("force_low", low, at_least=0.0, unit="N")
+    _checks.real(
+        "force_high", options.get("force_high", OPTIONS["force_high"]), above=low, unit="N"
+    )
+    for name in ("force_scale", "rotation_scale", "hold_tolerance", "reach_scale", "window"):
+        if options.get(name) is not None:
+            _checks.real(name, options[name], above=0.0)
+    if options.get("diverged_penalty") is not None:
+        _checks.real("diverged_penalty", options["diverged_penalty"], at_least=0.0)
 
 
 def grasp_cost(
@@ -181,10 +212,12 @@ def grasp_cost(
     ):
         if scale is not None and not float(scale) > 0:
             raise ValueError(f"{name} must be > 0 [m] (or inf); got {scale}")
-    weights = dict(DEFAULT_WEIGHTS, **(weights or {}))
-    unknown = sorted(set(weights) - set(TERMS))
-    if unknown:
-        raise ValueError(f"unknown cost terms {unknown}; the terms are {list(TERMS)}")
+    check_options(
+        force_low=force_low, force_high=force_high, force_scale=force_scale,
+        rotation_scale=rotation_scale, hold_tolerance=hold_tolerance, reach_scale=reach_scale,
+        window=window, diverged_penalty=diverged_penalty,
+    )  # fmt: skip
+    weights = check_weights(dict(DEFAULT_WEIGHTS, **(weights or {})))
     targets = jnp.asarray(targets)
     end = plan.duration if arrival_time is None else jnp.asarray(arrival_time)
     end = jnp.broadcast_to(end, plan.duration.shape)[..., None]  # (..., 1)
@@ -318,3 +351,11 @@ def _rotation_angle(q0: jax.Array, q: jax.Array) -> jax.Array:
     # 2 acos(|<q0, q>|), written with atan2 so its gradient is finite at zero rotation.
     sine = jnp.sqrt(jnp.maximum(1.0 - jnp.square(dot), 0.0) + 1e-12)
     return 2.0 * jnp.arctan2(sine, dot)
+
+
+OPTIONS = {
+    name: parameter.default
+    for name, parameter in inspect.signature(grasp_cost).parameters.items()
+    if parameter.kind is inspect.Parameter.KEYWORD_ONLY and name != "weights"
+}
+"""The keyword options of :func:`grasp_cost` (``weights`` apart) and their defaults."""

@@ -39,7 +39,7 @@ import mujoco.rollout
 import numpy as np
 
 import lspb_jax
-from mjx_hand import control
+from mjx_hand import _checks, control
 from mjx_hand.model import Hand
 from mjx_hand.objects import Objects, check_variants, object_models
 from mjx_hand.rollout import Rollout
@@ -136,10 +136,11 @@ def cpu_rollout(
     initial, controls, spec, q_ref = open_loop_inputs(
         hand, flat, config, qpos, reference, models=None if objects is None else models
     )
-    num_threads = threads() if num_threads is None else int(num_threads)
+    num_threads = threads() if num_threads is None else _checks.integer("num_threads", num_threads)
     nstep = config.num_ticks * config.substeps
     if chunk_size is None:  # two chunks are alive at once: one recorded, one running
         chunk_size = max(num_threads, int(2**27 // (8 * nstep * cpu_values_per_step(hand))))
+    chunk_size = _checks.integer("chunk_size", chunk_size)
     records = _Records.empty(hand, config, count)
     datas = [mujoco.MjData(m) for _ in range(num_threads)]
     chunks = [(begin, min(begin + chunk_size, count)) for begin in range(0, count, chunk_size)]

@@ -32,6 +32,8 @@ import mujoco
 import numpy as np
 from jax.typing import ArrayLike
 
+from lspb_jax import _validate
+from mjx_hand import _checks
 from mjx_hand.model import Hand, mjx
 
 
@@ -130,10 +132,22 @@ def solve_ik(
       :class:`IKResult` with the residual distance per target; reachable
       targets are reached to well under 1 mm.
     """
+    if backend not in ("mjx", "mujoco"):
+        raise ValueError(f"backend = {backend!r} must be 'mjx' or 'mujoco'")
+    iterations = _checks.integer("iterations", iterations)
+    if _validate.is_concrete(damping):
+        _checks.real("damping", damping, above=0.0, unit="m")
+    if _validate.is_concrete(targets, q_init):
+        _validate.check_finite("targets", np.asarray(targets))
+        if q_init is not None:
+            _validate.check_finite("q_init", np.asarray(q_init))
+    if q_init is not None and np.shape(q_init)[-1:] != (hand.num_joints,):
+        raise ValueError(
+            f"q_init has shape {np.shape(q_init)}; expected (..., {hand.num_joints}), one angle "
+            "per actuated joint"
+        )
     if backend == "mujoco":
         return _solve_mujoco(hand, targets, frame, q_init, iterations, damping, qpos)
-    if backend != "mjx":
-        raise ValueError(f"backend = {backend!r} must be 'mjx' or 'mujoco'")
     targets = to_world(hand, targets, frame, qpos)
     if targets.shape[-2:] != (hand.num_fingertips, 3):
         raise ValueError(

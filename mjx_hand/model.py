@@ -34,6 +34,7 @@ import warnings
 import mujoco
 import numpy as np
 
+from mjx_hand import _checks
 from mjx_hand import fingertips as _fingertips
 
 # MJX 4.1 prints "Failed to import warp" on import where the optional MuJoCo Warp
@@ -467,25 +468,35 @@ def _edit_object(spec, object_body, shape, size, mass, friction) -> None:
         geom.type = OBJECT_SHAPES[shape]
     if size is not None:
         values = np.atleast_1d(np.asarray(size, float))
-        if np.any(values <= 0):
-            raise ValueError(f"object_size {size} must be positive")
+        kind = geom.type
+        G = mujoco.mjtGeom
+        counts = {
+            int(G.mjGEOM_SPHERE): (1,), int(G.mjGEOM_CAPSULE): (1, 2),
+            int(G.mjGEOM_CYLINDER): (1, 2), int(G.mjGEOM_BOX): (1, 3),
+            int(G.mjGEOM_ELLIPSOID): (3,),
+        }.get(int(kind), (1, 2, 3))  # fmt: skip
+        if (
+            values.ndim != 1
+            or len(values) not in counts
+            or not np.all(np.isfinite(values) & (values > 0))
+        ):
+            raise ValueError(
+                f"object_size {size} must be {' or '.join(map(str, counts))} finite positive "
+                f"number(s) [m] for the object's {mujoco.mjtGeom(int(kind)).name[7:].lower()}"
+            )
         full = np.zeros(3)
         full[: len(values)] = values
-        kind = geom.type
         if kind == int(mujoco.mjtGeom.mjGEOM_BOX) and len(values) == 1:
             full[:] = values[0]
         if kind == int(mujoco.mjtGeom.mjGEOM_CYLINDER) and len(values) == 1:
             full[1] = values[0]
         geom.size = full
     if mass is not None:
-        if mass <= 0:
-            raise ValueError(f"object_mass {mass} must be positive")
-        geom.mass = float(mass)
+        geom.mass = _checks.real("object_mass", mass, above=0.0, unit="kg")
         bodies[0].explicitinertial = False
     if friction is not None:
-        if friction <= 0:
-            raise ValueError(f"object_friction {friction} must be positive")
-        geom.friction = [float(friction), geom.friction[1], geom.friction[2]]
+        friction = _checks.real("object_friction", friction, above=0.0)
+        geom.friction = [friction, geom.friction[1], geom.friction[2]]
 
 
 def _couple_distal_joints(spec) -> None:

@@ -44,12 +44,23 @@ import mujoco
 import numpy as np
 
 import lspb_jax
+from lspb_jax import _validate
+from mjx_hand import _checks
 from mjx_hand.backend import resolve_backend
-from mjx_hand.control import make_config, tick_times
-from mjx_hand.cost import DEFAULT_WEIGHTS, SDF_SHAPES, TERMS, Cost, grasp_cost
+from mjx_hand.control import make_config, substeps_for, tick_times
+from mjx_hand.cost import (
+    DEFAULT_WEIGHTS,
+    OPTIONS,
+    SDF_SHAPES,
+    TERMS,
+    Cost,
+    check_options,
+    check_weights,
+    grasp_cost,
+)
 from mjx_hand.cpu_rollout import cpu_rollout, cpu_values_per_step
 from mjx_hand.model import Hand, mjx
-from mjx_hand.objects import Objects, object_geom, object_sizes
+from mjx_hand.objects import Objects, check_objects, object_geom, object_sizes
 from mjx_hand.rollout import rollout
 from mjx_hand.task import Task
 
@@ -64,7 +75,8 @@ class Evaluation(NamedTuple):
     diverged: jax.Array
     """(B,) the rollout diverged (see :func:`mjx_hand.rollout`), on any object variant."""
     success: jax.Array | None = None
-    """(B,) fraction of object variants held at the end (0 where infeasible or diverged)."""
+    """(B,) fraction of the object variants held at the end (a diverged rollout's variant is not
+    held); 0 where infeasible."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -102,7 +114,26 @@ class Objective:
     """Largest drift [m] of a held object, for ``Evaluation.success``."""
 
     def __post_init__(self):
-        resolve_backend(self.backend)  # an unknown name fails here, not at the first call
+        # Bad fields fail here, naming the field and its bound, not at the first call.
+        resolve_backend(self.backend)
+        real = _checks.real
+        substeps_for(self.hand, real("ctrl_dt", self.ctrl_dt, unit="s"))
+        _checks.integer("stride", self.stride)
+        real("max_duration", self.max_duration, above=0.0, unit="s")
+        real("settle", self.settle, at_least=0.0, unit="s")
+        real("hold", self.hold, at_least=0.0, unit="s")
+        real("lift_height", self.lift_height, at_least=0.0, unit="m")
+        real("lift_duration", self.lift_duration, above=0.0, unit="s")
+        real("infeasible_penalty", self.infeasible_penalty, at_least=0.0)
+        real("success_drift", self.success_drift, above=0.0, unit="m")
+        check_weights(self.weights)
+        options = dict(self.cost_options)
+        owned = sorted(set(options) & {"arrival_time", "object_shape", "object_size"})
+        if owned:
+            raise ValueError(f"cost_options {owned} are set by the objective itself")
+        check_options(**options)
+        if self.objects is not None:
+            check_objects(self.objects)
 
     @classmethod
     def create(
@@ -159,6 +190,12 @@ class Objective:
                 raise ValueError("max_duration is needed without a task")
             max_duration = 1.5 * float(np.sum(task.durations))
         fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(options) - fields - set(OPTIONS))
+        if unknown:
+            raise ValueError(
+                f"unknown options {unknown}: neither Objective fields ({sorted(fields)}) "
+                f"nor grasp_cost options ({list(OPTIONS)})"
+            )
         cost_options = tuple(sorted((k, v) for k, v in options.items() if k not in fields))
         known = {k: v for k, v in options.items() if k in fields}
         return cls(
@@ -211,12 +248,26 @@ class Objective:
         return ticks * int(round(self.ctrl_dt / self.hand.timestep))
 
     def __call__(self, durations, accels, points=None) -> Evaluation:
-        """Plan, roll out and score a batch: durations (B, n-1), accels (B, n, J), points (B, n, J)."""
+        """Plan, roll out and score a batch: durations (B, n-1), accels (B, n, J), points (B, n, J).
+
+        Concrete inputs are checked first: a ValueError names the first non-finite or
+        non-positive duration or acceleration (or non-finite via point) by its index.
+        Feasibility is not an error: an infeasible setting is flagged (``feasible``) and
+        costs ``infeasible_penalty``, so a sweep over a range that crosses it keeps going.
+        """
+        batch = self._check_inputs(durations, accels, points)
         if self.forward_backend == "mujoco":
-            durations, accels = np.asarray(durations), np.asarray(accels)
-            if points is None:
-                points = np.broadcast_to(self.points, (*durations.shape[:-1], *self.points.shape))
-            return self._evaluate_cpu(durations, accels, np.asarray(points))
+            n, J = self.points.shape
+            points = self.points if points is None else points
+            durations, accels, points = (
+                np.broadcast_to(np.asarray(x), (*batch, *tail))
+                for x, tail in ((durations, (n - 1,)), (accels, (n, J)), (points, (n, J)))
+            )
+            if not batch:  # one setting: as a batch of one
+                return jax.tree.map(
+                    lambda x: x[0], self(durations[None], accels[None], points[None])
+                )
+            return self._evaluate_cpu(durations, accels, points)
         durations = jnp.asarray(durations)
         if points is None:
             points = jnp.broadcast_to(
@@ -225,6 +276,33 @@ class Objective:
         return self._jit("evaluate", self.evaluate)(
             durations, jnp.asarray(accels), jnp.asarray(points)
         )
+
+    def _check_inputs(self, durations, accels, points) -> tuple:
+        """The batch shape of a call's inputs; a ValueError for shapes or values that do not fit."""
+        n, J = self.points.shape
+        shapes = [np.shape(durations), np.shape(accels)]
+        expected = f"durations (..., {n - 1}), accels (..., {n}, {J})"
+        if points is not None:
+            shapes.append(np.shape(points))
+            expected += f", points (..., {n}, {J})"
+        fits = shapes[0][-1:] == (n - 1,) and all(s[-2:] == (n, J) for s in shapes[1:])
+        try:
+            batch = np.broadcast_shapes(shapes[0][:-1], *(s[:-2] for s in shapes[1:]))
+        except ValueError:
+            fits = False
+        if not fits:
+            raise ValueError(
+                f"shapes {', '.join(map(str, shapes))} do not fit the objective's {n} via points "
+                f"and {J} joints: expected {expected}, batch shapes that broadcast together"
+            )
+        if not _validate.is_concrete(durations, accels, points):
+            return batch  # traced: values are flagged (feasible), not raised
+        for name, value in (("durations", durations), ("accels", accels), ("points", points)):
+            if value is not None:
+                _validate.check_finite(name, value)
+        _validate.check_positive("durations", durations, "a segment duration")
+        _validate.check_positive("accels", accels, "an acceleration magnitude")
+        return batch
 
     def _jit(self, key: str, fn):
         # One jitted function per objective and use (the objective is static: hashed by identity).

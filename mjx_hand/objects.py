@@ -31,6 +31,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from lspb_jax import _validate
+from mjx_hand import _checks
 from mjx_hand.model import Hand, compile_spec, mjx
 
 RANGES = {"radius": (0.8, 1.2), "mass": (0.5, 2.0), "friction": (0.4, 1.0), "placement": 0.01}
@@ -74,7 +76,8 @@ class Objects(NamedTuple):
 
 def nominal_objects(friction: float, count: int = 1) -> Objects:
     """``count`` copies of the nominal object with sliding friction ``friction``."""
-    ones = np.ones(count)
+    friction = _checks.real("friction", friction, above=0.0)
+    ones = np.ones(_checks.integer("count", count))
     return Objects(ones, ones.copy(), np.full(count, float(friction)), np.zeros((count, 2)))
 
 
@@ -95,15 +98,14 @@ def sample_objects(
     The same ``(count, seed, held_out)`` gives the same variants; training and
     held-out sets come from separate streams, so they never coincide.
     """
-    if count < 1:
-        raise ValueError(f"count = {count} must be at least 1")
+    count = _checks.integer("count", count)
+    seed = _checks.integer("seed", seed, at_least=0)
     for name, (low, high) in (("radius", radius), ("mass", mass), ("friction", friction)):
-        if not 0 < low <= high:
-            raise ValueError(f"{name} = ({low}, {high}) must satisfy 0 < low <= high")
-    if placement < 0:
-        raise ValueError(f"placement = {placement} must be >= 0")
+        if not (np.isfinite(low) and np.isfinite(high) and 0 < low <= high):
+            raise ValueError(f"{name} = ({low}, {high}) must satisfy 0 < low <= high, both finite")
+    placement = _checks.real("placement", placement, at_least=0.0, unit="m")
     stream = _HELD_OUT_STREAM if held_out else _TRAIN_STREAM
-    rng = np.random.default_rng([int(seed), stream])
+    rng = np.random.default_rng([seed, stream])
     return Objects(
         radius_scale=rng.uniform(*radius, count),
         mass_scale=np.exp(rng.uniform(np.log(mass[0]), np.log(mass[1]), count)),
@@ -117,8 +119,27 @@ def held_out_objects(count: int, seed: int = 0, **ranges) -> Objects:
     return sample_objects(count, seed, held_out=True, **ranges)
 
 
+def check_objects(objects: Objects) -> None:
+    """A ValueError unless ``objects`` holds ``M >= 1`` variants: (M,) scales and friction,
+    finite and positive, and (M, 2) finite offsets (the message names the field and index)."""
+    fields = [np.asarray(x) for x in objects]
+    count = fields[0].shape[0] if fields[0].ndim == 1 else None
+    shapes = [(count,)] * 3 + [(count, 2)]
+    if count is None or count < 1 or any(x.shape != s for x, s in zip(fields, shapes, strict=True)):
+        got = ", ".join(
+            f"{name} {x.shape}" for name, x in zip(Objects._fields, fields, strict=True)
+        )
+        raise ValueError(f"objects must have (M,) fields and an (M, 2) offset, M >= 1; got {got}")
+    for name, x in zip(Objects._fields, fields, strict=True):
+        _validate.check_finite(f"objects.{name}", x)
+        if name != "offset":
+            _validate.check_positive(f"objects.{name}", x, "a factor or coefficient")
+
+
 def check_variants(objects: Objects, count: int) -> None:
-    """A ValueError unless ``objects``' count divides a batch of ``count`` elements."""
+    """A ValueError unless ``objects`` is valid (:func:`check_objects`) and its count divides
+    a batch of ``count`` elements."""
+    check_objects(objects)
     if count % objects.count:
         raise ValueError(
             f"objects has {objects.count} variants, which does not divide the batch's "
@@ -168,6 +189,7 @@ def edit_spec(spec: mujoco.MjSpec, hand: Hand, variant: Objects) -> mujoco.MjSpe
 
 def object_models(hand: Hand, objects: Objects, spec: mujoco.MjSpec | None = None) -> list:
     """One compiled ``mujoco.MjModel`` per variant, from ``spec`` (default the hand's)."""
+    check_objects(objects)
     base = hand.spec if spec is None else spec
     if base is None:
         raise ValueError(

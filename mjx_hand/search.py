@@ -33,6 +33,8 @@ import numpy as np
 import optax
 
 import lspb_jax
+from lspb_jax import _validate
+from mjx_hand import _checks
 from mjx_hand.tune import clip_per_element
 
 _MARGIN = 0.05  # accels_from_params' default margin: factor = 1 + margin + softplus(theta)
@@ -60,6 +62,8 @@ class Space(NamedTuple):
     def decode(self, u):
         """(..., D) unit coordinates -> (durations (..., n-1), accels (..., n, J))."""
         u = jnp.asarray(u)
+        if u.shape[-1:] != (self.dims,):  # static, so checked under jit too
+            raise ValueError(f"u has shape {u.shape}; its last axis must be the {self.dims} dims")
         n, J = self.points.shape
         low, high = self.duration_range
         if self.kind == "2d":
@@ -90,16 +94,39 @@ class Space(NamedTuple):
         )
 
     def check(self) -> None:
+        """A ValueError for a kind, shape or range that does not make a search box."""
+        if self.kind not in ("full", "2d"):
+            raise ValueError(f"kind = {self.kind!r} must be 'full' or '2d'")
+        points, durations = np.asarray(self.points), np.asarray(self.durations)
+        if points.ndim != 2 or points.shape[0] < 2 or durations.shape != (points.shape[0] - 1,):
+            raise ValueError(
+                f"points {points.shape} and durations {durations.shape} must be (n >= 2, J) "
+                "and (n-1,)"
+            )
+        _validate.check_finite("points", points)
+        _validate.check_finite("durations", durations)
+        _validate.check_positive("durations", durations, "a segment duration")
         low, high = self.duration_range
-        if not 0 < low <= 1 <= high:
+        if not 0 < low <= 1 <= high < np.inf:
             raise ValueError(
                 f"duration_range = {self.duration_range} must satisfy 0 < low <= 1 <= high"
             )
         a_low, a_high = self.accel_range
-        if not 1.0 + _MARGIN < a_low < a_high:
+        if not 1.0 + _MARGIN < a_low < a_high < np.inf:
             raise ValueError(
                 f"accel_range = {self.accel_range} must satisfy {1 + _MARGIN} < low < high"
             )
+
+
+def _check_call(space: Space, u=None, what: str = "start", **counts) -> None:
+    """Check ``space``, each of ``counts`` (an int >= 1) and ``u``'s last axis (its dims)."""
+    space.check()
+    for name, value in counts.items():
+        _checks.integer(name, value)
+    if u is not None and np.shape(u)[-1:] != (space.dims,):
+        raise ValueError(
+            f"{what} has shape {np.shape(u)}; its last axis must be the space's {space.dims} dims"
+        )
 
 
 def _inverse_softplus(y):
@@ -136,6 +163,7 @@ def _result(values, points, seconds, per_evaluation, extra=None) -> SearchResult
 
 def random_search(evaluate, space: Space, seeds: int, budget: int, *, batch: int = 16, seed=0):
     """Uniform samples of the box; ``budget`` evaluations per seed, in rounds of ``batch``."""
+    _check_call(space, seeds=seeds, budget=budget, batch=batch)
     rng = np.random.default_rng([seed, 7])
     values, points, seconds = [], [], []
     clock = time.perf_counter()
@@ -150,6 +178,7 @@ def random_search(evaluate, space: Space, seeds: int, budget: int, *, batch: int
 
 def grid(evaluate, space: Space, budget: int):
     """A k x k grid of cell centres (``k = floor(sqrt(budget))``) of the 2-D box, in one batch."""
+    _check_call(space, budget=budget)
     if space.dims != 2:
         raise ValueError(f"grid needs a 2-D space; this one has {space.dims} dimensions")
     k = int(np.floor(np.sqrt(budget)))
@@ -167,6 +196,9 @@ def cross_entropy(
 ):  # fmt: skip
     """CEM on ``logit(u)``: a diagonal Gaussian per seed, refitted to its best ``elite`` fraction
     of each generation of ``population`` samples, ``budget // population`` generations."""
+    _check_call(space, start, seeds=seeds, population=population)
+    if budget < population:
+        raise ValueError(f"budget = {budget} must be at least population = {population}")
     rng = np.random.default_rng([seed, 11])
     D = space.dims
     mean = np.broadcast_to(
@@ -236,6 +268,11 @@ def gradient_descent(
     per step, counted in the step's cost. ``extra["softening"]``: the factor
     at each step.
     """
+    if np.ndim(starts) != 2:
+        raise ValueError(f"starts has shape {np.shape(starts)}; expected (S, {space.dims})")
+    _check_call(space, starts, "starts", steps=steps)
+    if rollouts_per_step is None and forward_seconds is None:
+        raise ValueError("rollouts_per_step=None (measured) needs forward_seconds")
     S, D = starts.shape
     if softening is not None and forward is None:
         raise ValueError(

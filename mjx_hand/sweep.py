@@ -28,8 +28,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from lspb_jax import _validate
 from lspb_jax.io import atomic_write
-from mjx_hand import _sharding
+from mjx_hand import _checks, _sharding
 from mjx_hand.cost import TERMS
 from mjx_hand.objective import Objective, array_digest, mismatch
 
@@ -79,8 +80,13 @@ class Axis:
             raise ValueError(f"{where}: needs finite low < high, got [{self.low}, {self.high}]")
         if self.log and self.low <= 0:
             raise ValueError(f"{where}: a log axis needs low > 0, got {self.low}")
-        if self.target == "duration" and self.low <= 0:
-            raise ValueError(f"{where}: duration factors must be positive, got low = {self.low}")
+        if self.low <= 0:
+            raise ValueError(
+                f"{where}: {self.target} factors must be positive, got low = {self.low}"
+            )
+        for field in ("points", "joints"):
+            if getattr(self, field) is not None and len(getattr(self, field)) == 0:
+                raise ValueError(f"{where}: {field} = () scales nothing; pass None for all")
         if self.target == "duration" and self.joints is not None:
             raise ValueError(f"{where}: joints= applies to acceleration axes only")
         count = num_points if self.target == "accel" else num_points - 1
@@ -104,7 +110,8 @@ class SweepResult(NamedTuple):
     accels: np.ndarray
     """(N, n, J) the blend accelerations [rad/s^2]."""
     total: np.ndarray
-    """(N,) total cost (``infeasible_penalty`` or ``diverged_penalty`` where flagged)."""
+    """(N,) total cost, the mean over the objective's object variants (a diverged rollout's
+    total is the cost's ``diverged_penalty``); ``infeasible_penalty`` where infeasible."""
     terms: dict
     """name -> (N,) each cost term, unweighted."""
     feasible: np.ndarray
@@ -271,6 +278,9 @@ def sweep(
             f"durations {base_durations.shape} and accels {base_accels.shape} must be "
             f"({n - 1},) and ({n}, {J}) for the objective's {n} via points and {J} joints"
         )
+    for name, value in (("durations", base_durations), ("accels", base_accels)):
+        _validate.check_finite(name, value)
+        _validate.check_positive(name, value, "the base setting's " + name[:-1])
     if not axes:
         raise ValueError("axes is empty")
     names = [axis.name for axis in axes]
@@ -286,6 +296,7 @@ def sweep(
     mesh = _sharding.batch_mesh(devices)
     if chunk_size is None:
         chunk_size = chunk_size_for(objective, num, memory_budget, mesh)
+    chunk_size = _checks.integer("chunk_size", chunk_size)
     _sharding.check_divisible(chunk_size, mesh, "chunk_size")
 
     unit = sample_unit(method, num, len(axes), seed)

@@ -20,6 +20,8 @@ import mujoco
 import numpy as np
 
 import lspb_jax
+from lspb_jax import _validate
+from mjx_hand import _checks
 from mjx_hand.ik import solve_ik
 from mjx_hand.model import Hand, _common_root
 
@@ -38,6 +40,19 @@ class Task(NamedTuple):
     """(2, F) IK residuals of the approach and grasp poses [m]."""
 
 
+def _check_durations(durations, count: int) -> tuple:
+    """``durations`` as a tuple of ``count`` finite positive floats; a ValueError otherwise."""
+    values = np.asarray(durations, np.float64)
+    if values.shape != (count,):
+        raise ValueError(
+            f"durations = {durations}: expected {count} segment durations [s], got shape "
+            f"{values.shape}"
+        )
+    _validate.check_finite("durations", values)
+    _validate.check_positive("durations", values, "a segment duration [s]")
+    return tuple(float(x) for x in values)
+
+
 def default_task(
     hand: Hand,
     *,
@@ -47,6 +62,10 @@ def default_task(
     gap: float = 0.01,
 ) -> Task:
     """The default grasp of ``hand``'s object (see the module docstring)."""
+    durations = _check_durations(durations, 2)
+    press = _checks.real("press", press, unit="m")
+    standoff = _checks.real("standoff", standoff, unit="m")
+    gap = _checks.real("gap", gap, at_least=0.0, unit="m")
     if hand.object_body_id is None:
         raise ValueError("default_task needs a model with a free object body")
     m = hand.mj_model
@@ -164,8 +183,7 @@ def pick_task(
         )
     if not lift_height > 0:
         raise ValueError(f"lift_height = {lift_height} must be positive")
-    if len(durations) != 3 or min(durations) <= 0:
-        raise ValueError(f"durations = {durations}: expected three positive segment durations [s]")
+    durations = _check_durations(durations, 3)
     grasp = default_task(
         hand, press=press, standoff=standoff, durations=tuple(durations[:2]), gap=gap
     )

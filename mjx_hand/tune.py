@@ -36,7 +36,7 @@ import optax
 
 import lspb_jax
 from lspb_jax.io import atomic_write
-from mjx_hand import _sharding
+from mjx_hand import _checks, _sharding
 from mjx_hand.cost import TERMS
 from mjx_hand.objective import Objective, array_digest, mismatch
 
@@ -120,7 +120,9 @@ def tune(
         parameters (random restarts; reproducible through ``seed``).
       patience: stop once no element improved by ``min_delta`` (relative)
         for this many steps; None: run all steps.
-      checkpoint: npz path to save to and resume from.
+      checkpoint: npz path to save to and resume from. The configuration is
+        checked on resume, but of a custom ``optimizer`` only its state's
+        structure: resume with the same optimizer and hyperparameters.
       checkpoint_every: steps between checkpoints.
       resume: continue from ``checkpoint`` if it exists; False refuses to
         overwrite it.
@@ -162,8 +164,17 @@ def tune(
     if tune_points and n < 3:
         raise ValueError("tune_points moves interior via points; the plan has none (n = 2)")
     low, high = duration_range
-    if not 0 < low <= 1 <= high:
+    if not 0 < low <= 1 <= high < np.inf:
         raise ValueError(f"duration_range = {duration_range} must satisfy 0 < low <= 1 <= high")
+    steps = _checks.integer("steps", steps)
+    checkpoint_every = _checks.integer("checkpoint_every", checkpoint_every)
+    if patience is not None:
+        patience = _checks.integer("patience", patience)
+    if optimizer is None:
+        _checks.real("learning_rate", learning_rate, above=0.0)
+    point_range = _checks.real("point_range", point_range, at_least=0.0, unit="rad")
+    init_noise = _checks.real("init_noise", init_noise, at_least=0.0)
+    _checks.real("min_delta", min_delta, at_least=0.0)
     longest = float(np.max(np.sum(durations * high, axis=-1)))
     if longest > objective.max_duration * (1 + 1e-6):
         element = int(np.argmax(np.sum(durations * high, axis=-1)))

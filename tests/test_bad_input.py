@@ -1,0 +1,156 @@
+"""mjx_hand's public API on bad input: a ValueError naming the argument, the index and the bound.
+
+Everything here fails before any rollout or compile, except the two calls of
+the C MuJoCo objective (one setting, unbatched and as a batch of one).
+"""
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+import lspb_jax
+import mjx_hand
+from mjx_hand import search
+
+
+@pytest.fixture(scope="module")
+def setup():
+    hand = mjx_hand.Hand.load()
+    task = mjx_hand.default_task(hand)
+    return hand, task, mjx_hand.Objective.create(hand, task, backend="mujoco")
+
+
+def raises(match, fn, *args, **kwargs):
+    with pytest.raises(ValueError, match=match):
+        fn(*args, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"max_duration": -1.0}, "max_duration = -1.0 must be > 0.0 [s]"),
+        ({"max_duration": math.nan}, "max_duration = nan must be finite [s]"),
+        ({"stride": 0}, "stride = 0 must be >= 1"),
+        ({"stride": 2.5}, "stride = 2.5 must be an integer"),
+        ({"settle": -0.5}, "settle = -0.5 must be >= 0.0 [s]"),
+        ({"hold": -5.0}, "hold = -5.0 must be >= 0.0 [s]"),
+        ({"lift_height": 0.05, "lift_duration": -0.4}, "lift_duration = -0.4 must be > 0.0 [s]"),
+        ({"lift_height": -0.05}, "lift_height = -0.05 must be >= 0.0 [m]"),
+        ({"success_drift": -1.0}, "success_drift = -1.0 must be > 0.0 [m]"),
+        ({"ctrl_dt": math.nan}, "ctrl_dt = nan must be finite [s]"),
+        ({"ctrl_dt": 0.003}, "ctrl_dt = 0.003 must be a positive multiple of the timestep"),
+        ({"weights": {"arrival": math.nan}}, "weights['arrival'] = nan must be finite"),
+        ({"weights": {"hold": -1.0}}, "weights['hold'] = -1.0 must be >= 0.0"),
+        ({"force_scale": 0.0}, "force_scale = 0.0 must be > 0.0"),
+        ({"force_low": 10.0, "force_high": 1.0}, "force_high = 1.0 must be > 10.0 [N]"),
+        ({"window": -0.1}, "window = -0.1 must be > 0.0"),
+        ({"ctrl_dtt": 0.02}, "unknown options ['ctrl_dtt']: neither Objective fields"),
+        ({"cost_options": (("arrival_time", 0.3),)}, "['arrival_time'] are set by the objective"),
+        ({"objects": mjx_hand.nominal_objects(0.8)._replace(friction=np.array([-0.1]))},
+         "objects.friction[0] = -0.1 must be positive"),
+    ],
+)  # fmt: skip
+def test_objective_options_fail_when_built(setup, options, message):
+    hand, task, _ = setup
+    raises(re.escape(message), mjx_hand.Objective.create, hand, task, **options)
+
+
+def test_objective_call_checks_shapes_and_values_and_takes_one_setting(setup):
+    _, task, objective = setup
+    durations = np.stack([task.durations, task.durations])
+    accels = np.stack([task.accels, task.accels])
+    swapped = np.swapaxes(accels, 1, 2)
+    raises(r"shapes \(2, 2\), \(2, 12, 3\) do not fit the objective's 3 via points", objective,
+           durations, swapped)  # fmt: skip
+    bad = durations.copy()
+    bad[1, 0] = np.nan
+    raises(re.escape("durations[1, 0] = nan is not finite"), objective, bad, accels)
+    bad = accels.copy()
+    bad[0, 2, 5] = -1.0
+    raises(re.escape("accels[0, 2, 5] = -1.0 must be positive"), objective, durations, bad)
+    # One setting without a batch axis: the batch of one's result, without its axis.
+    one = objective(task.durations, task.accels)
+    batch = objective(task.durations[None], task.accels[None])
+    assert np.shape(one.cost.total) == () and np.shape(batch.cost.total) == (1,)
+    np.testing.assert_array_equal(one.cost.total, batch.cost.total[0])
+    np.testing.assert_array_equal(one.success, batch.success[0])
+
+
+def test_rollout_and_sweep_counts_and_physical_options(setup):
+    hand, task, objective = setup
+    plan = lspb_jax.plan(task.points, task.durations, task.accels)
+    for options, message in [
+        ({"chunk_size": -1}, "chunk_size = -1 must be >= 1"),
+        ({"num_threads": 0}, "num_threads = 0 must be >= 1"),
+        ({"horizon": 0.0}, "horizon = 0.0 must be > 0.0 [s]"),
+        ({"max_speed": math.nan}, "max_speed = nan must be finite"),
+    ]:
+        raises(re.escape(message), mjx_hand.cpu_rollout, hand, plan, **options)
+    axis = mjx_hand.Axis("a", 0.5, 2.0)
+    base = dict(durations=task.durations, accels=task.accels, progress=False)
+    raises(re.escape("chunk_size = -2 must be >= 1"), mjx_hand.sweep, objective, [axis], num=4,
+           chunk_size=-2, **base)  # fmt: skip
+    for bad_axis, message in [
+        (mjx_hand.Axis("a", 0.1, 10.0, points=()), "points = () scales nothing"),
+        (
+            mjx_hand.Axis("a", -1.0, 1.0, log=False),
+            "accel factors must be positive, got low = -1.0",
+        ),
+    ]:
+        raises(re.escape(message), mjx_hand.sweep, objective, [bad_axis], num=2, **base)
+    durations = task.durations.copy()
+    durations[1] = -0.3
+    raises(re.escape("durations[1] = -0.3"), mjx_hand.sweep, objective, [axis], num=2,
+           **{**base, "durations": durations})  # fmt: skip
+
+
+def test_objects_tasks_loader_and_ik(setup):
+    hand, task, _ = setup
+    ones = np.ones(2)
+    for objects, message in [
+        (mjx_hand.Objects(ones, ones, ones, np.zeros(2)), "an (M, 2) offset, M >= 1; got"),
+        (mjx_hand.Objects(ones, ones, ones, np.full((2, 2), np.nan)), "objects.offset[0, 0] = nan"),
+        (mjx_hand.Objects(np.array([1.0, 0.0]), ones, ones, np.zeros((2, 2))),
+         "objects.radius_scale[1] = 0.0 must be positive"),
+    ]:  # fmt: skip
+        raises(re.escape(message), mjx_hand.objects.object_models, hand, objects)
+    raises(re.escape("count = 0 must be >= 1"), mjx_hand.nominal_objects, 0.8, 0)
+    raises(re.escape("seed = 1.7 must be an integer"), mjx_hand.sample_objects, 4, 1.7)
+    raises(re.escape("placement = nan must be finite [m]"), mjx_hand.sample_objects, 4,
+           placement=math.nan)  # fmt: skip
+    raises(re.escape("durations[0] = -0.4 must be positive"), mjx_hand.default_task, hand,
+           durations=(-0.4, 0.3))  # fmt: skip
+    raises(re.escape("expected 2 segment durations [s], got shape (3,)"), mjx_hand.default_task,
+           hand, durations=(0.4, 0.3, 0.2))  # fmt: skip
+    raises(re.escape("object_mass = nan must be finite [kg]"), mjx_hand.Hand.load,
+           object_mass=math.nan)  # fmt: skip
+    raises(re.escape("object_size (0.03, 0.05) must be 1 finite positive number(s) [m] for the "
+                     "object's sphere"), mjx_hand.Hand.load, object_size=(0.03, 0.05))  # fmt: skip
+    targets = np.array(task.targets, np.float64)
+    targets[1, 2] = np.nan
+    raises(re.escape("targets[1, 2] = nan is not finite"), mjx_hand.solve_ik, hand, targets,
+           backend="mujoco")  # fmt: skip
+    raises(re.escape("q_init has shape (5,); expected (..., 12)"), mjx_hand.solve_ik, hand,
+           task.targets, q_init=np.zeros(5), backend="mujoco")  # fmt: skip
+
+
+def test_search_entry_points(setup):
+    _, task, _ = setup
+    space = search.Space(task.points, task.durations, "full")
+    evaluate = np.zeros  # never called: every case fails first
+    raises(re.escape("budget = 0 must be >= 1"), search.random_search, evaluate, space, 2, 0)
+    raises(re.escape("budget = 8 must be at least population = 16"), search.cross_entropy,
+           evaluate, space, 2, 8)  # fmt: skip
+    raises(re.escape("start has shape (2,); its last axis must be the space's 38 dims"),
+           search.cross_entropy, evaluate, space, 2, 32, start=np.zeros(2))  # fmt: skip
+    raises(re.escape("u has shape (4, 3); its last axis must be the 38 dims"), space.decode,
+           np.zeros((4, 3)))  # fmt: skip
+    narrow = space._replace(accel_range=(1.0, 8.0))
+    raises(re.escape("accel_range = (1.0, 8.0) must satisfy 1.05 < low < high"),
+           search.random_search, evaluate, narrow, 2, 4)  # fmt: skip
+    raises(re.escape("starts has shape (2,); expected (S, 38)"), search.gradient_descent,
+           None, space, np.zeros(2), 4)  # fmt: skip
+    raises(re.escape("steps = 0 must be >= 1"), search.gradient_descent, None, space,
+           np.zeros((2, 38)), 0)  # fmt: skip
