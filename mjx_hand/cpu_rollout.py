@@ -41,7 +41,7 @@ import numpy as np
 import lspb_jax
 from mjx_hand import _checks, control
 from mjx_hand.model import Hand
-from mjx_hand.objects import Objects, check_variants, object_models
+from mjx_hand.objects import Objects, check_variants, object_models, start_qpos
 from mjx_hand.rollout import Rollout
 
 CONTACT_SLOTS = 4
@@ -207,7 +207,7 @@ def open_loop_inputs(
 ) -> OpenLoop:
     """The control law as open-loop inputs, for a plan with one batch dimension
     (``reference``: its ``(q, qd)`` at the ticks, if already evaluated; ``models``:
-    each element's model, whose ``qpos0`` it starts from, default the hand's)."""
+    each element's model, started as :func:`~mjx_hand.objects.start_qpos` says, default the hand's)."""
     m = hand.mj_model
     J = hand.num_joints
     B = plan.points.shape[0]
@@ -241,7 +241,7 @@ def open_loop_inputs(
     if models is None:
         base = np.asarray(hand.qpos0 if qpos is None else qpos, np.float64)[None]
     else:
-        base = np.stack([model.qpos0 for model in models])
+        base = np.stack([start_qpos(hand, model) for model in models])
     initial = _initial_states(hand, m, np.asarray(plan.points)[:, 0, :J], base)
     return OpenLoop(initial, controls, spec, q_ref)
 

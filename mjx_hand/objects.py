@@ -215,7 +215,7 @@ class BatchedModel(NamedTuple):
     batched: tuple[int, ...]
     """Indices (in ``jax.tree.leaves(model)``) of the stacked leaves (static)."""
     qpos0: np.ndarray
-    """(M, nq) each variant's initial configuration."""
+    """(M, nq) each variant's initial configuration (:func:`start_qpos`)."""
 
 
 def batched_model(hand: Hand, objects: Objects) -> BatchedModel:
@@ -246,7 +246,16 @@ def _batched_model(hand: Hand, key) -> BatchedModel:
             with jax.ensure_compile_time_eval():
                 stacked.append(jnp.stack([ls[i] for ls in leaves]))
     model = jax.tree.unflatten(jax.tree.structure(puts[0]), stacked)
-    return BatchedModel(model, tuple(batched), np.stack([m.qpos0 for m in models]))
+    return BatchedModel(model, tuple(batched), np.stack([start_qpos(hand, m) for m in models]))
+
+
+def start_qpos(hand: Hand, model: mujoco.MjModel) -> np.ndarray:
+    """(nq,) where a rollout on variant ``model`` starts: the hand's start (``Hand.qpos0``,
+    keyframe 0 if the model has one) with the object moved as the variant moves it (its
+    offset, and its height for its size: ``model.qpos0`` against the nominal model's)."""
+    if not hand.mj_model.nkey:
+        return model.qpos0.copy()
+    return hand.qpos0 + (model.qpos0 - hand.mj_model.qpos0)
 
 
 def _lowest_offset(m: mujoco.MjModel, geom_id: int) -> float:

@@ -108,7 +108,7 @@ def rollout(
         joints start at the plan's first point).
       objects: object variants (:mod:`mjx_hand.objects`), ``M`` of them, ``M``
         dividing the batch's size: flat element ``b`` runs on the model with
-        variant ``b % M``, from that model's ``qpos0``.
+        variant ``b % M``, from :func:`~mjx_hand.objects.start_qpos` (the hand's start, keyframe 0 if any, with the variant's object).
       planned_lift: the plan has ``J + 1`` coordinates, the last the palm's
         rise [m] above its initial height (the palm must be a mocap body),
         sent every tick like the joints' references; ``lift_height`` is 0.

@@ -392,3 +392,33 @@ def test_cpu_rollout_errors_name_the_problem(gripper):
     bare = mjx_hand.Hand.from_model(gripper.mj_model)
     with pytest.raises(ValueError, match=r"has none \(made by Hand.from_model without spec=\)"):
         mjx_hand.cpu_rollout(bare, plans)
+
+
+def test_object_variants_start_from_the_keyframe():
+    """With a keyframe, rollouts on object variants start where the hand's own do (keyframe 0),
+    the object moved by each variant's offset, on C MuJoCo and in the MJX batched model."""
+    text = (
+        open(GRIPPER)
+        .read()
+        .replace(
+            "</mujoco>",
+            '<keyframe><key name="home" qpos="0 0 0 0  0 0.05 0.02 1 0 0 0"/></keyframe></mujoco>',
+        )
+    )
+    hand = mjx_hand.Hand.load(text)
+    friction = float(hand.mj_model.geom_friction[mjx_hand.objects.object_geom(hand), 0])
+    nominal = mjx_hand.nominal_objects(friction, 2)
+    objects = nominal._replace(offset=np.array([[0.0, 0.0], [0.01, -0.005]]))
+    plans = closing_plans()  # the fingers close on empty space: the cube is 5 cm to the side
+    options = dict(ctrl_dt=CTRL_DT, horizon=0.2, stride=STRIDE)
+    alone = mjx_hand.cpu_rollout(hand, plans, **options)
+    varied = mjx_hand.cpu_rollout(hand, plans, objects=objects, **options)
+    np.testing.assert_allclose(alone.object_pos[:, 0], [[0.0, 0.05, 0.02]] * 2, atol=5e-4)
+    np.testing.assert_allclose(varied.object_pos[0], alone.object_pos[0], atol=1e-9)
+    np.testing.assert_allclose(
+        varied.object_pos[1], alone.object_pos[1] + [0.01, -0.005, 0.0], atol=1e-9
+    )
+    np.testing.assert_allclose(varied.q, alone.q, atol=1e-9)
+    start = mjx_hand.objects.batched_model(hand, objects).qpos0
+    np.testing.assert_allclose(start[:, 4:7], [[0.0, 0.05, 0.02], [0.01, 0.045, 0.02]], atol=1e-12)
+    np.testing.assert_array_equal(start[:, 7:], [[1.0, 0.0, 0.0, 0.0]] * 2)
