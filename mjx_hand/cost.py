@@ -7,7 +7,9 @@ Terms, each a non-negative scalar per batch element (``...``):
   it gives a useful gradient from the first iterate.
 - ``disturbance``: mean over the approach (until the plan ends) of the
   object's squared displacement [m^2] plus its squared rotation angle
-  [rad^2] times ``rotation_scale^2`` [m^2/rad^2], from its start pose. With
+  [rad^2] times ``rotation_scale^2`` [m^2/rad^2], from its pose at the first
+  recorded frame (``stride`` control ticks in, once it has settled on its
+  support; a plan that touches the object sooner than that goes unseen). With
   ``disturbance_scale`` each frame's value is bounded as ``hold`` is.
 - ``contact``: per fingertip, a smooth penalty for a normal force outside
   ``[force_low, force_high]`` [N] at the end of the plan,
