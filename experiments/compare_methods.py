@@ -31,6 +31,7 @@ metrics.json, curves.npz, best_so_far.png.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 
@@ -63,6 +64,10 @@ def main(argv=None):
                    help="FRE of one gradient step per start and object (default: measured here)")  # fmt: skip
     p.add_argument("--reference", type=int, default=None,
                    help="settings for the best known cost: Sobol and CEM (default 128; 2048)")  # fmt: skip
+    p.add_argument("--best-known-from", default=None,
+                   help="a metrics.json of an earlier run with the same task, objects, seed and "
+                        "--reference: take each regime's best known (reference) from it instead "
+                        "of running the reference again (to split methods over several runs)")  # fmt: skip
     p.add_argument("--directions", type=int, default=2,
                    help="random directions of the gradient-vs-central-difference probe (0: off)")  # fmt: skip
     args = p.parse_args(argv)
@@ -110,7 +115,11 @@ def run(args, folder):
         forward = forwards[regime] = _common.UnitForward(objective, space)
         print(f"\n## regime {regime}: {space.dims} dimensions", flush=True)
         out = {"dims": space.dims}
-        reference = best_known(forward, space, reference_budget, args)
+        reference = (
+            best_known(forward, space, reference_budget, args)
+            if args.best_known_from is None
+            else earlier_best_known(args.best_known_from, regime, reference_budget, count)
+        )
         out["best_known"] = reference
         results, walls = {}, {}
         for method in METHODS[regime]:
@@ -184,6 +193,22 @@ def best_known(forward, space, settings, args) -> dict:
           f"{time.perf_counter() - begin:.0f} s)", flush=True)  # fmt: skip
     return {"best": best, "sobol": sobol_best, "cem": float(cem.best[0, -1]), "settings": 2 * settings,
             "best_u": (cem.best_u[0] if cem.best[0, -1] <= sobol_best else u[int(np.nanargmin(values))]).tolist()}  # fmt: skip
+
+
+def earlier_best_known(path: str, regime: str, settings: int, objects: int) -> dict:
+    """The reference of ``regime`` in an earlier run's metrics.json; a ValueError unless it
+    was run there with as many settings and training objects."""
+    with open(path, encoding="utf-8") as f:
+        metrics = json.load(f)
+    earlier = metrics["regimes"].get(regime, {}).get("best_known")
+    if earlier is None or earlier["settings"] != 2 * settings or metrics["objects"] != objects:
+        found = None if earlier is None else (earlier["settings"] // 2, metrics["objects"])
+        raise ValueError(
+            f"{path} has no best known for regime {regime!r} from --reference {settings} on "
+            f"{objects} objects (found: settings, objects = {found})"
+        )
+    print(f"best known: {earlier['best']:.5g}, from {path}", flush=True)
+    return {**earlier, "from": path}
 
 
 def gradient(args, objective, space, S, budget, ratio, forward):

@@ -291,3 +291,12 @@ def test_compare_methods_sampling_methods(tmp_path, capsys):
     for row in held.values():
         assert row["success"] in (0.0, 0.5, 1.0)  # 2 held-out objects
     assert (tmp_path / "c" / "best_so_far_full.png").stat().st_size > 10_000
+    # A second run takes the first's reference instead of running it, and refuses a mismatch.
+    earlier = str(tmp_path / "c" / "metrics.json")
+    again = [*args[:-1], "random", "--regimes", "full", "--best-known-from", earlier]
+    run("compare_methods", *again, "--out", str(tmp_path), "--name", "r", capsys=capsys)
+    reused = load(tmp_path / "r", "metrics.json")["regimes"]["full"]["best_known"]
+    assert reused["best"] == out["best_known"]["best"] and reused["from"] == earlier
+    with pytest.raises(ValueError, match="no best known for regime 'full' from --reference 16"):
+        run("compare_methods", *again, "--reference", "16", "--out", str(tmp_path), "--name", "x",
+            capsys=capsys)  # fmt: skip
