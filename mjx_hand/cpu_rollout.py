@@ -181,7 +181,7 @@ def cpu_rollout(
             )
             del state, sensors
     out = records.as_rollout(config)
-    return Rollout(out.time, *(x.reshape(*batch, *x.shape[1:]) for x in out[1:]))
+    return Rollout(out.time, *(x.reshape((*batch, *x.shape[1:])) for x in out[1:]))
 
 
 class OpenLoop(NamedTuple):

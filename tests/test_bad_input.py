@@ -7,6 +7,7 @@ the C MuJoCo objective (one setting, unbatched and as a batch of one).
 import math
 import re
 
+import jax
 import numpy as np
 import pytest
 
@@ -88,6 +89,11 @@ def test_rollout_and_sweep_counts_and_physical_options(setup):
         ({"max_speed": math.nan}, "max_speed = nan must be finite"),
     ]:
         raises(re.escape(message), mjx_hand.cpu_rollout, hand, plan, **options)
+    # An unbatched plan: the batch of one's rollout, without its axis.
+    one = mjx_hand.cpu_rollout(hand, plan, horizon=0.3)
+    batch = mjx_hand.cpu_rollout(hand, jax.tree.map(lambda x: x[None], plan), horizon=0.3)
+    assert one.q.shape == batch.q.shape[1:] and one.diverged.shape == ()
+    np.testing.assert_array_equal(one.object_pos, batch.object_pos[0])
     axis = mjx_hand.Axis("a", 0.5, 2.0)
     base = dict(durations=task.durations, accels=task.accels, progress=False)
     raises(re.escape("chunk_size = -2 must be >= 1"), mjx_hand.sweep, objective, [axis], num=4,
