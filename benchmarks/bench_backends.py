@@ -12,7 +12,8 @@ hold), for each batch size ``B``:
   calls alternate, ``--repeats`` rounds of one each after a warm-up; the
   throughput ratio is the median over rounds of raw's time over the
   backend's (this 2-core machine's speed drifts by more than the effect
-  within minutes), the times the best of each;
+  within minutes), with its 95% bootstrap interval over rounds, the times
+  the best of each;
 - ``Objective(backend="mjx")``: the first call (compile included) and the
   best later one.
 
@@ -44,6 +45,7 @@ from benchmarks.timing import alternating, first_and_best
 from mjx_hand import control
 from mjx_hand.cpu_rollout import open_loop_inputs, threads
 from mjx_hand.objective import Objective
+from mjx_hand.search import bootstrap_median
 from mjx_hand.sweep import Axis, sweep
 
 
@@ -104,7 +106,7 @@ def main(argv=None):
     }
     print(f"{steps} physics steps per rollout; C MuJoCo on {threads()} threads; "
           f"MJX on {info['jax_device']}")  # fmt: skip
-    print("| B | raw mujoco.rollout [s] | backend mujoco [s] | mujoco / raw throughput "
+    print("| B | raw mujoco.rollout [s] | backend mujoco [s] | mujoco / raw throughput, median over rounds [95% CI] "
           "| backend mjx first call [s] | mjx later call [s] | mjx / mujoco time |")  # fmt: skip
     print("|---|---|---|---|---|---|---|")
     with mj_rollout.Rollout(nthread=threads()) as pool:
@@ -121,10 +123,11 @@ def main(argv=None):
             raw_call()  # the pool's threads and pages warm
             raws, cpus = alternating(raw_call, backend_call, args.repeats)
             raw, cpu = float(np.min(raws)), float(np.min(cpus))
-            ratio = float(np.median(raws / cpus))  # per round, then the median
+            ratio, low, high = (float(x) for x in bootstrap_median(raws / cpus))  # per round
             row = {"batch": batch, "raw_mujoco_s": raw, "mujoco_first_s": cpu_first, "mujoco_s": cpu,
                    "mujoco_over_raw_throughput": ratio,
                    "mujoco_over_raw_per_round": (raws / cpus).tolist(),
+                   "mujoco_over_raw_ci95": [low, high],
                    "raw_msteps_per_s": batch * steps / raw / 1e6}  # fmt: skip
             if batch <= args.mjx_max_batch:
                 first, best = first_and_best(
@@ -138,7 +141,8 @@ def main(argv=None):
                 if "mjx_s" in row
                 else "not run | - | -"
             )
-            print(f"| {batch} | {raw:.3f} | {cpu:.3f} | {ratio:.3f} | {mjx_cells} |", flush=True)
+            print(f"| {batch} | {raw:.3f} | {cpu:.3f} | {ratio:.3f} [{low:.3f}, {high:.3f}] "
+                  f"| {mjx_cells} |", flush=True)  # fmt: skip
 
     # The 64-setting sweep, cold on each backend (fresh objectives: nothing compiled for them).
     side = int(round(np.sqrt(args.sweep)))
