@@ -237,9 +237,20 @@ def gradient(args, objective, space, S, budget, ratio, forward):
     ratio = result.rollouts_per_evaluation
     print(f"gradient: {result.best.shape[1]} steps of {S} starts; a step costs {ratio:.2f} forward "
           f"evaluations per start (compile {result.extra['compile_seconds']:.0f} s)", flush=True)  # fmt: skip
-    # Per seed: the best over its starts at each step.
-    best = result.best.reshape(args.seeds, args.starts, -1).min(1)
-    return result._replace(best=best, best_u=result.best_u[:: args.starts]), ratio
+    # Per seed: the best over its starts at each step, and the setting it came from.
+    per_start = result.best.reshape(args.seeds, args.starts, -1)
+    best = per_start.min(1)
+    best_u = result.best_u.reshape(args.seeds, args.starts, -1)[
+        np.arange(args.seeds), np.argmin(per_start[:, :, -1], axis=1)
+    ]
+    # The curve is the gradient's own scoring (MJX, float32, or with softening `forward`'s);
+    # the sampling methods and the reference are scored by `forward` (C MuJoCo on a CPU).
+    # Each seed's best, scored by `forward` too, shows how far the two differ on these settings.
+    rescored = np.asarray(forward(best_u), np.float64)
+    extra = dict(result.extra or {}, best_rescored_by_forward=rescored)
+    print(f"gradient: each seed's best scored by the forward backend: median "
+          f"{np.median(rescored):.5g} (its own scoring: {np.median(best[:, -1]):.5g})", flush=True)  # fmt: skip
+    return result._replace(best=best, best_u=best_u, extra=extra), ratio
 
 
 _FORWARD = {}
