@@ -293,7 +293,20 @@ def summarize(result, best: float, objects: int) -> dict:
     first = np.where(within.any(1), fre[np.argmax(within, axis=1)], np.inf)
     reached = np.isfinite(first)
     fre_median = float(np.median(first)) if reached.mean() > 0.5 else None
-    return {
+    out = {}
+    rescored = (result.extra or {}).get("best_rescored_by_forward")
+    if rescored is not None:  # the gradient's per-seed best as the sampling methods score it
+        r = bootstrap_median(np.asarray(rescored))
+        g = bootstrap_median((np.asarray(rescored) - best) / abs(best))
+        out["best_rescored_by_forward"] = {
+            "median": float(r[0]),
+            "ci95": [float(r[1]), float(r[2])],
+        }
+        out["regret_rescored_by_forward"] = {
+            "median": float(g[0]),
+            "ci95": [float(g[1]), float(g[2])],
+        }
+    return out | {
         "fre": float(fre[-1]),
         "evaluations": int(result.best.shape[1]),
         "seconds_no_compile": float(result.seconds[-1]),

@@ -300,3 +300,22 @@ def test_compare_methods_sampling_methods(tmp_path, capsys):
     with pytest.raises(ValueError, match="no best known for regime 'full' from --reference 16"):
         run("compare_methods", *again, "--reference", "16", "--out", str(tmp_path), "--name", "x",
             capsys=capsys)  # fmt: skip
+
+
+def test_compare_methods_summary_reports_the_rescored_gradient():
+    """Where a method's curve was scored by another backend, its per-seed best as `forward`
+    scores it is summarized beside it: median of the values given, regret against the best."""
+    from mjx_hand.search import SearchResult
+
+    compare = script("compare_methods")
+    curve = np.array([[3.0, 2.5], [3.2, 2.9], [2.8, 2.8]])
+    rescored = np.array([2.6, 3.4, 2.7])
+    result = SearchResult(curve, np.zeros((3, 2)), np.array([1.0, 2.0]), 4.0,
+                          {"best_rescored_by_forward": rescored})  # fmt: skip
+    summary = compare.summarize(result, 2.0, objects=2)
+    assert summary["best"]["median"] == 2.8  # the curve's own finals: 2.5, 2.9, 2.8
+    assert summary["best_rescored_by_forward"]["median"] == 2.7
+    assert summary["regret_rescored_by_forward"]["median"] == pytest.approx(0.35)
+    assert summary["fre"] == 2 * 4.0 * 2
+    plain = compare.summarize(result._replace(extra=None), 2.0, objects=2)
+    assert "best_rescored_by_forward" not in plain
