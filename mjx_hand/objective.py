@@ -47,7 +47,7 @@ import lspb_jax
 from lspb_jax import _validate
 from mjx_hand import _checks
 from mjx_hand.backend import resolve_backend
-from mjx_hand.control import make_config, substeps_for, tick_times
+from mjx_hand.control import make_config, tick_times
 from mjx_hand.cost import (
     DEFAULT_WEIGHTS,
     OPTIONS,
@@ -117,13 +117,10 @@ class Objective:
         # Bad fields fail here, naming the field and its bound, not at the first call.
         resolve_backend(self.backend)
         real = _checks.real
-        substeps_for(self.hand, real("ctrl_dt", self.ctrl_dt, unit="s"))
-        _checks.integer("stride", self.stride)
         real("max_duration", self.max_duration, above=0.0, unit="s")
         real("settle", self.settle, at_least=0.0, unit="s")
         real("hold", self.hold, at_least=0.0, unit="s")
-        real("lift_height", self.lift_height, at_least=0.0, unit="m")
-        real("lift_duration", self.lift_duration, above=0.0, unit="s")
+        self._config()  # the schedule: ctrl_dt, stride, the lift (control.make_config checks)
         real("infeasible_penalty", self.infeasible_penalty, at_least=0.0)
         real("success_drift", self.success_drift, above=0.0, unit="m")
         check_weights(self.weights)
@@ -322,6 +319,13 @@ class Objective:
             planned_lift=self.planned_lift,
         )
 
+    def _config(self):
+        """The rollouts' schedule (:func:`mjx_hand.control.make_config`, which checks it)."""
+        return make_config(
+            self.hand, self.max_duration, velocity_feedforward=False, remat=False,
+            differentiable=False, max_speed=100.0, **self._rollout_options(),
+        )  # fmt: skip
+
     def _tiled(self, tree):
         """Each batch element ``num_variants`` times in a row (element ``b * M + m``: variant m)."""
         M = self.num_variants
@@ -366,11 +370,7 @@ class Objective:
     def _plan_reference(self, durations, accels, points):
         """The plans, their flags, and their reference (q, qd) at every control tick's start."""
         planned, feasible = self._plan(durations, accels, points)
-        config = make_config(
-            self.hand, self.max_duration, velocity_feedforward=False, remat=False,
-            differentiable=False, max_speed=100.0, **self._rollout_options(),
-        )  # fmt: skip
-        sample = lspb_jax.evaluate(planned, tick_times(config, planned.points.dtype))
+        sample = lspb_jax.evaluate(planned, tick_times(self._config(), planned.points.dtype))
         return planned, feasible, (sample.q, sample.qd)
 
     def arrival_time(self, planned: lspb_jax.Plan) -> jax.Array:
