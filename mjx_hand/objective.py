@@ -46,6 +46,7 @@ import numpy as np
 import lspb_jax
 from lspb_jax import _validate
 from mjx_hand import _checks
+from mjx_hand._xla import small_program_options
 from mjx_hand.backend import resolve_backend
 from mjx_hand.control import make_config, tick_times
 from mjx_hand.cost import (
@@ -301,11 +302,14 @@ class Objective:
         _validate.check_positive("accels", accels, "an acceleration magnitude")
         return batch
 
-    def _jit(self, key: str, fn):
+    def _jit(self, key: str, fn, small: bool = False):
         # One jitted function per objective and use (the objective is static: hashed by identity).
+        # ``small``: a program that runs for milliseconds, compiled with less optimization on CPUs
+        # (mjx_hand._xla.small_program_options).
         key = "_fn_" + key
         if key not in self.__dict__:
-            object.__setattr__(self, key, jax.jit(fn))
+            options = small_program_options() if small else None
+            object.__setattr__(self, key, jax.jit(fn, compiler_options=options))
         return self.__dict__[key]
 
     def _rollout_options(self) -> dict:
@@ -346,9 +350,9 @@ class Objective:
         """A forward batch on C MuJoCo: plan, reference and score in two jitted programs,
         simulate in ``mujoco.rollout``."""
         objects = self._variants_for(durations.shape[:-1])
-        planned, feasible, reference = self._jit("plan_reference", self._plan_reference)(
-            durations, accels, points
-        )
+        planned, feasible, reference = self._jit(
+            "plan_reference", self._plan_reference, small=True
+        )(durations, accels, points)
         reference = tuple(np.repeat(np.asarray(r), self.num_variants, axis=0) for r in reference)
         tiled = lspb_jax.Plan(
             *(np.repeat(np.asarray(x), self.num_variants, axis=0) for x in planned)
@@ -360,7 +364,7 @@ class Objective:
         out = out._replace(
             **{f: np.asarray(getattr(out, f), dtype) for f in out._fields if f != "diverged"}
         )
-        return self._jit("score", self._score)(planned, feasible, out)
+        return self._jit("score", self._score, small=True)(planned, feasible, out)
 
     def _plan(self, durations, accels, points):
         planned = lspb_jax.plan(points, durations, accels)
