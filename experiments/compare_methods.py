@@ -160,6 +160,7 @@ def run(args, folder):
             print(line(method, out[method]), flush=True)
             arrays[f"{regime}_{method}_best"] = result.best
             arrays[f"{regime}_{method}_seconds"] = result.seconds
+            arrays[f"{regime}_{method}_best_u"] = result.best_u  # (seeds, dims) unit coordinates
         if "gradient" in out and "cem" in out:
             g, c = out["gradient"]["fre_to_1pct"], out["cem"]["fre_to_1pct"]
             out["gradient_fre_over_cem_fre_to_1pct"] = (

@@ -108,7 +108,8 @@ def tuned(tuning):
     )
 
 
-def test_tuning_lowers_the_cost_and_stays_feasible(tuned):
+def test_tuning_lowers_the_cost_and_stays_feasible(tuning, tuned):
+    objective, _ = tuning
     history = tuned.history
     assert history["total"].shape == (6, 1)
     for name in ("total", *mjx_hand.TERMS, "grad_norm"):
@@ -118,8 +119,11 @@ def test_tuning_lowers_the_cost_and_stays_feasible(tuned):
     np.testing.assert_array_equal(tuned.total, np.min(history["total"], axis=0))
     assert np.all(history["grad_norm"] > 0) and np.all(history["grad_norm"] < 1e4)
     assert tuned.rollouts == 6 and tuned.steps == 6
-    # The returned best setting is a valid plan.
+    # The returned best setting is a valid plan, and scored again (on C MuJoCo, so not by the
+    # program that tuned it) it costs what tuning reported for it.
     assert np.all(lspb_jax.plan(tuned.points, tuned.durations, tuned.accels).feasible)
+    again = objective.with_backend("mujoco")(tuned.durations, tuned.accels, tuned.points)
+    np.testing.assert_allclose(again.cost.total, tuned.total, rtol=1e-3)
 
 
 def test_tuning_is_reproducible_and_resumes_exactly(tuning, tuned, tmp_path):
@@ -271,6 +275,12 @@ def test_compare_methods_sampling_methods(tmp_path, capsys):
     _, table = run("compare_methods", *args, "--out", str(tmp_path), "--name", "c", capsys=capsys)
     metrics = load(tmp_path / "c", "metrics.json")
     assert load(tmp_path / "c", "env.json")["forward_backend"] == "mujoco"
+    import _common  # the objective the script built, made again from its arguments
+
+    from mjx_hand import search
+
+    options = argparse.Namespace(model=None, lift_height=None, seed=0, backend="mujoco", hold=None)
+    _, task, objective, _ = _common.pick_setup(options, 2, 2)
     with np.load(tmp_path / "c" / "curves.npz") as f:
         curves = {k: f[k] for k in f.files}
     for regime, methods in (("2d", ("grid", "random", "cem")), ("full", ("random", "cem"))):
@@ -280,9 +290,14 @@ def test_compare_methods_sampling_methods(tmp_path, capsys):
             m = out[method]
             curve = curves[f"{regime}_{method}_best"]
             assert m["fre"] == curve.shape[1] * 2  # 2 objects: two rollouts per setting
-            # Best-so-far never rises, and the best known is the lowest anything found.
-            assert np.all(np.diff(curve, axis=1) <= 0) and np.min(curve) >= best - 1e-9
+            # Each seed's best, scored again by a fresh objective, is the cost it reported.
+            forward = _common.UnitForward(objective, search.Space(
+                task.points, task.durations, regime))  # fmt: skip
+            best_u = curves[f"{regime}_{method}_best_u"]
+            np.testing.assert_allclose(forward(best_u), curve[:, -1], rtol=1e-6)
             assert f"| {method} |" in table
+        found = min(float(np.min(curves[f"{regime}_{m}_best"])) for m in methods)
+        assert best == min(out["best_known"]["best"], found)
         # Seeds differ: random search's three seeds do not find one and the same cost.
         assert len(np.unique(curves[f"{regime}_random_best"][:, -1])) == 3
     assert out["dims"] == 4 * 13 + 3  # every blend of 13 coordinates at 4 via points, 3 durations

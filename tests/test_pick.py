@@ -478,7 +478,7 @@ def test_sampling_methods_are_seeded_and_cem_beats_random_on_a_bowl():
     a = search.random_search(_quadratic, space, 5, 256, seed=1)
     b = search.random_search(_quadratic, space, 5, 256, seed=1)
     np.testing.assert_array_equal(a.best, b.best)
-    assert np.all(np.diff(a.best, axis=1) <= 0)
+    np.testing.assert_allclose(_quadratic(a.best_u), a.best[:, -1])  # each seed's best point
     cem = search.cross_entropy(_quadratic, space, 5, 256, population=16, seed=1)
     assert np.median(cem.best[:, -1]) < 0.5 * np.median(a.best[:, -1])
     np.testing.assert_allclose(_quadratic(cem.best_u), cem.best[:, -1])
