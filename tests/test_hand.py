@@ -275,7 +275,20 @@ def test_grasp_cost_terms(gripper, rolled):
     np.testing.assert_allclose(shifted.terms["arrival"], 1e-4, rtol=1e-4)
     # No fingertip touches the cube in these plans: the contact term is near its maximum.
     assert np.all(np.asarray(cost.terms["contact"]) > 0.25 * (0.5 / 0.25))
-    expected = sum(mjx_hand.DEFAULT_WEIGHTS[k] * np.asarray(v) for k, v in cost.terms.items())
+    # Tracking and effort from the rollout's own records (float64 NumPy, cost.py's definitions:
+    # the mean squared tracking error, the mean summed squared actuator force).
+    tracking = np.mean(np.square(np.asarray(out.tracking_error, np.float64)), axis=-1)
+    effort = np.mean(np.asarray(out.effort, np.float64), axis=-1)
+    assert np.all(tracking > 0) and np.all(effort > 0)
+    np.testing.assert_allclose(cost.terms["tracking"], tracking, rtol=1e-5)
+    np.testing.assert_allclose(cost.terms["effort"], effort, rtol=1e-5)
+    # The total: the default weights times the terms, where tracking, effort, duration and
+    # arrival are the independent values above.
+    weights = mjx_hand.DEFAULT_WEIGHTS
+    independent = {"tracking": tracking, "effort": effort, "arrival": 0.0,
+                   "duration": np.asarray(plans.duration, np.float64)}  # fmt: skip
+    terms = {k: independent.get(k, np.asarray(v, np.float64)) for k, v in cost.terms.items()}
+    expected = sum(weights[k] * terms[k] for k in terms)
     np.testing.assert_allclose(cost.total, expected, rtol=1e-5)
     with pytest.raises(ValueError, match=r"unknown cost terms \['grip'\]"):
         mjx_hand.grasp_cost(plans, out, reached, weights={"grip": 1.0})
