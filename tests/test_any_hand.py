@@ -506,7 +506,9 @@ def test_rollout_matches_cpu_mujoco_through_contact(scenes, rolled, name):
 @pytest.mark.parametrize("name", ["allegro", "leap"])
 def test_cpu_backend_on_any_hand(scenes, tasks, rolled, name):
     """The C MuJoCo backend on both test hands: the rollout against MJX's (every recorded
-    field the cost reads), and the objective's forward call against its MJX one."""
+    field the cost reads, and the grasp cost of each), and the objective's forward call
+    against the public pieces it is made of (its plans rolled out by cpu_rollout on its
+    schedule, scored by grasp_cost with its weights and arrival time)."""
     hand = scenes[name]
     plans, horizon, out = rolled(name)
     cpu = mjx_hand.cpu_rollout(hand, plans, ctrl_dt=CTRL_DT, horizon=horizon, stride=STRIDE)
@@ -528,4 +530,17 @@ def test_cpu_backend_on_any_hand(scenes, tasks, rolled, name):
     objective = mjx_hand.Objective.create(hand, task, backend="mujoco")
     evaluation = objective(np.asarray(plans.durations), np.stack([task.accels, task.accels]))
     assert np.all(np.asarray(evaluation.feasible)) and not np.any(evaluation.diverged)
-    assert np.all(np.isfinite(evaluation.cost.total))
+    planned = lspb_jax.plan(objective.points, plans.durations, np.stack([task.accels] * 2))
+    rolled_here = mjx_hand.cpu_rollout(
+        hand, planned, ctrl_dt=objective.ctrl_dt, stride=objective.stride,
+        horizon=objective.horizon, lift_height=objective.lift_height,
+        lift_start=objective.lift_start, lift_duration=objective.lift_duration,
+    )  # fmt: skip
+    here32 = rolled_here._replace(
+        **{f: np.asarray(getattr(rolled_here, f), np.float32) for f in rolled_here._fields[:-1]}
+    )
+    expected = mjx_hand.grasp_cost(
+        planned, here32, np.broadcast_to(objective.targets, (2, *objective.targets.shape)),
+        weights=objective.weights, arrival_time=planned.duration,
+    )  # fmt: skip
+    np.testing.assert_allclose(evaluation.cost.total, expected.total, rtol=1e-5)
