@@ -517,7 +517,7 @@ def test_cpu_backend_on_any_hand(scenes, tasks, rolled, name):
         np.testing.assert_allclose(
             getattr(cpu, field), getattr(out, field), atol=AGREEMENT, err_msg=f"{name} {field}"
         )
-    np.testing.assert_allclose(cpu.contact_force, out.contact_force, atol=0.5)  # [N]
+    np.testing.assert_allclose(cpu.contact_force, out.contact_force, atol=0.15)  # [N]
     task = tasks(name)
     targets = np.broadcast_to(task.targets, (2, *task.targets.shape)).astype(np.float32)
     cpu32 = cpu._replace(**{f: np.asarray(getattr(cpu, f), np.float32) for f in cpu._fields[:-1]})

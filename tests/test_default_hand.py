@@ -154,7 +154,7 @@ def test_rollout_matches_cpu_mujoco(hand, grasp):
             objects.append(d.qpos[hand.object_qpos_address : hand.object_qpos_address + 3].copy())
     # float32 MJX vs float64 C MuJoCo through contact, grasp and lift.
     np.testing.assert_allclose(out.q[0], np.array(q), atol=1e-3)  # [rad]
-    np.testing.assert_allclose(out.object_pos[0], np.array(objects), atol=1e-3)  # [m]
+    np.testing.assert_allclose(out.object_pos[0], np.array(objects), atol=2e-4)  # [m]
 
 
 def test_ik_reaches_targets_on_the_object(hand):
@@ -283,7 +283,7 @@ def test_cpu_backend_agrees_with_mjx_on_64_closings(hand, grasp, grasp_on_cpu):
     error = np.abs(cpu.q - np.asarray(mjx_out.q)).max(-1)
     assert error[before].max() < 1e-5 and error.max() < 1e-3, (error[before].max(), error.max())
     np.testing.assert_allclose(cpu.object_pos, mjx_out.object_pos, atol=2e-4)  # [m]
-    np.testing.assert_allclose(cpu.contact_force, mjx_out.contact_force, atol=0.5)  # [N]
+    np.testing.assert_allclose(cpu.contact_force, mjx_out.contact_force, atol=0.15)  # [N]
     targets = np.broadcast_to(closed_targets(hand), (64, hand.num_fingertips, 3))
     cost_mjx = np.asarray(mjx_hand.grasp_cost(planned, mjx_out, targets).total)
     cpu32 = cpu._replace(**{f: np.asarray(getattr(cpu, f), np.float32) for f in cpu._fields[:-1]})
