@@ -74,13 +74,14 @@ def test_via_points_respect_limits_and_are_tight(seed, n):
 def test_synchronized_arrival():
     points, vmax, amax = via_problem(3, n=4)
     timing = lspb_jax.time_optimal(points, vmax, amax)
-    # One duration per segment for all joints: every joint is at rest at the
-    # last point at the same time and not before.
+    # One duration per segment for all joints: at the plan's end every joint, whatever its
+    # own distance, is at rest at the last point (that no segment could be shorter is
+    # test_via_points_respect_limits_and_are_tight's).
     planned = lspb_jax.plan(points, timing.durations, timing.accels)
     end = np.asarray(planned.duration)
-    before = lspb_jax.evaluate(planned, (end - 1e-3)[:, None])
-    moving = np.abs(np.asarray(before.qd[:, 0, :])) > 0
-    assert np.all(np.any(moving, axis=-1))
+    at_end = lspb_jax.evaluate(planned, end[:, None])
+    np.testing.assert_allclose(at_end.q[:, 0], points[:, -1], atol=1e-5)
+    np.testing.assert_allclose(at_end.qd[:, 0], 0.0, atol=1e-4)
 
 
 def ruckig_duration(distance, vmax, amax):
