@@ -44,8 +44,17 @@ def test_feasibility_matches_reference(x64, inputs):
     planned = jax.jit(lspb_jax.plan)(points, durations, accels)
     ref, _ = reference.plan(points, durations, accels)
     want = np.vectorize(lambda joint: joint["feasible"])(ref)
-    # Compare away from the boundary only: within 1e-9 either answer is right.
-    margin = np.min(reference.field(ref, "linear_times"), axis=-2)
+    # Compare away from the boundary only: within 1e-9 either answer is right. The margin is
+    # the shortest linear time; for two points (whose infeasible joints the reference clamps
+    # to a zero linear time) the discriminant td^2 - 4c|dq| over td^2, c = 1/2a0 + 1/2a1.
+    if np.shape(points)[-2] == 2:
+        td = np.asarray(durations)[..., :1, None]
+        a = np.broadcast_to(accels, np.shape(points))
+        c = 0.5 / a[..., 0, :] + 0.5 / a[..., 1, :]
+        dq = np.abs(points[..., 1, :] - points[..., 0, :])
+        margin = 1.0 - 4.0 * c * dq / np.square(td[..., 0, :])
+    else:
+        margin = np.min(reference.field(ref, "linear_times"), axis=-2)
     clear = np.abs(margin) > 1e-9
     np.testing.assert_array_equal(np.asarray(planned.feasible)[clear], want[clear])
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(planned))
