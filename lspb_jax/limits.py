@@ -29,6 +29,7 @@ shortened on its own without breaking a limit.
 
 from __future__ import annotations
 
+import re
 from typing import NamedTuple
 
 import jax
@@ -270,8 +271,9 @@ def plan_with_limits(
     try:
         planned = make_plan(points, durations, amax[..., None, :], **options)  # blends at the limit
     except ValueError as error:
+        message = _as_max_acceleration(str(error), np.shape(max_acceleration))
         raise ValueError(
-            f"max_acceleration is too small for these durations (blends at the limit do not fit): {error}"
+            f"max_acceleration is too small for these durations (blends at the limit do not fit): {message}"
         ) from None
     ok = within_limits(
         planned,
@@ -280,6 +282,20 @@ def plan_with_limits(
         position_range=position_range,
     )
     return planned._replace(feasible=ok)
+
+
+def _as_max_acceleration(message: str, shape: tuple) -> str:
+    """``plan``'s message about its ``accels`` (``max_acceleration`` broadcast to (..., n, J)),
+    with each ``accels[..., point, j]`` named as the element of ``max_acceleration`` it is."""
+
+    def element(match):
+        *batch, _, joint = (int(i) for i in match.group(1).split(","))
+        index = (*batch, joint)[len(batch) + 1 - len(shape) :] if shape else ()
+        index = [0 if size == 1 else i for size, i in zip(shape, index, strict=True)]
+        return _validate.element("max_acceleration", index)
+
+    message = re.sub(r"accels\[([0-9, ]+)\]", element, message)
+    return message.replace(" (index after broadcasting)", "")
 
 
 def _limit(value, name: str, dtype, joints: int, positive: bool = True) -> jax.Array:

@@ -154,8 +154,15 @@ def test_fixed_durations_too_short_for_the_limits():
         match=r"joint 0 of plan\[\] needs velocity 1.\d+ rad/s \(linear segment 0->1\), above max_velocity\[0\] = 1",
     ):
         lspb_jax.plan_with_limits(points, [0.8, 0.8], vmax, amax)
-    with pytest.raises(ValueError, match=r"max_acceleration is too small for these durations"):
+    too_small = (
+        r"max_acceleration is too small for these durations \(blends at the limit do not fit\): "
+        r"max_acceleration\[0\] = 0.5 is below the minimum 3.125 for segment 0->1 of joint 0 "
+    )  # the first blend's bound 2|dq|/td^2 = 2 / 0.64
+    with pytest.raises(ValueError, match=too_small):
         lspb_jax.plan_with_limits(points, [0.8, 0.8], vmax, [0.5, 20.0])
+    with pytest.raises(ValueError, match=r"max_acceleration\[1, 0\] = 0.5 is below"):
+        batched = np.stack([points, points])  # a batch of limits: max_acceleration (2, J)
+        lspb_jax.plan_with_limits(batched, [0.8, 0.8], vmax, [[20.0, 20.0], [0.5, 20.0]])
     ok = lspb_jax.plan_with_limits(points, [1.5, 1.5], vmax, amax)
     assert np.all(ok.feasible)
     flagged = jax.jit(lspb_jax.plan_with_limits)(
