@@ -126,6 +126,25 @@ def test_dispatch_and_gradients():
     np.testing.assert_array_equal(jax.jacfwd(dispatched)(accels), jax.jacfwd(reference)(accels))
 
 
+def test_cuda_lowering_dispatches_to_the_kernel():
+    """On this CPU the dispatch above runs the pure-JAX path on both sides; lowered for CUDA,
+    evaluate with one shared grid emits the Triton kernel, and with a grid per element or
+    for the CPU it does not."""
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-1, 1, (2, 3, 4)).astype(np.float32)
+    plan = lspb_jax.plan(points, np.full((2, 2), 0.8, np.float32), np.full((2, 3, 4), 12.0))
+    t = jnp.linspace(0.0, 1.6, 30)
+
+    def lowered(grid, platform):
+        traced = jax.jit(lspb_jax.evaluate).trace(plan, grid)
+        return traced.lower(lowering_platforms=(platform,)).as_text()
+
+    triton = "custom_call @__gpu$xla.gpu.triton"
+    assert triton in lowered(t, "cuda")
+    assert "custom_call" not in lowered(jnp.stack([t, t]), "cuda")
+    assert "triton" not in lowered(t, "cpu")
+
+
 def test_rejects_what_it_cannot_take():
     plan = lspb_jax.plan(np.zeros((2, 3)), np.ones(1), np.ones((2, 3)))
     with pytest.raises(ValueError, match="power of two"):
