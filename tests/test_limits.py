@@ -111,7 +111,7 @@ def test_matches_ruckig_minimum_duration():
             ).durations[0]
         )
         theirs = ruckig_duration(distance, vmax, amax)  # Synchronization.Time: the slowest joint
-        assert abs(ours - theirs) <= 0.01 * theirs, (ours, theirs)
+        assert abs(ours - theirs) <= 1e-4 * theirs, (ours, theirs)
 
 
 def test_matches_robotics_toolbox_trapezoidal():
