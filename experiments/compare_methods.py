@@ -23,7 +23,9 @@ it. Then the success rate on ``--held-out`` objects never used in tuning, for
 the task's default timing, the 2-D grid's best and the tuned timing.
 
 Output in results/compare_methods/<timestamp>/: config.json, env.json,
-metrics.json, curves.npz, best_so_far.png.
+metrics.json, curves.npz (per regime and method: ``_best`` best-so-far (seeds,
+evaluations), ``_seconds``, and ``_best_u`` each seed's best setting in the
+space's unit coordinates), best_so_far_<regime>.png.
 
     python experiments/compare_methods.py --quick
     python experiments/compare_methods.py --seeds 10 --budget 512 --objects 16 --held-out 200  # GPU
