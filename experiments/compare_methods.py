@@ -287,11 +287,12 @@ def summarize(result, best: float, objects: int) -> dict:
     """Best-so-far and regret at the end, FRE to within 1% of the best known, with intervals."""
     from mjx_hand.search import bootstrap_median
 
+    def interval(values) -> dict:  # median and 95% bootstrap interval over seeds
+        median, low, high = (float(x) for x in bootstrap_median(np.asarray(values)))
+        return {"median": median, "ci95": [low, high]}
+
     fre = (np.arange(result.best.shape[1]) + 1) * result.rollouts_per_evaluation * objects
     final = result.best[:, -1]
-    median, low, high = bootstrap_median(final)
-    regret = (final - best) / abs(best)
-    r_median, r_low, r_high = bootstrap_median(regret)
     within = result.best <= best + 0.01 * abs(best)
     first = np.where(within.any(1), fre[np.argmax(within, axis=1)], np.inf)
     reached = np.isfinite(first)
@@ -299,22 +300,14 @@ def summarize(result, best: float, objects: int) -> dict:
     out = {}
     rescored = (result.extra or {}).get("best_rescored_by_forward")
     if rescored is not None:  # the gradient's per-seed best as the sampling methods score it
-        r = bootstrap_median(np.asarray(rescored))
-        g = bootstrap_median((np.asarray(rescored) - best) / abs(best))
-        out["best_rescored_by_forward"] = {
-            "median": float(r[0]),
-            "ci95": [float(r[1]), float(r[2])],
-        }
-        out["regret_rescored_by_forward"] = {
-            "median": float(g[0]),
-            "ci95": [float(g[1]), float(g[2])],
-        }
+        out["best_rescored_by_forward"] = interval(rescored)
+        out["regret_rescored_by_forward"] = interval((np.asarray(rescored) - best) / abs(best))
     return out | {
         "fre": float(fre[-1]),
         "evaluations": int(result.best.shape[1]),
         "seconds_no_compile": float(result.seconds[-1]),
-        "best": {"median": float(median), "ci95": [float(low), float(high)]},
-        "regret": {"median": float(r_median), "ci95": [float(r_low), float(r_high)]},
+        "best": interval(final),
+        "regret": interval((final - best) / abs(best)),
         "fre_to_1pct": {
             "median": fre_median,
             "reached_fraction": float(reached.mean()),

@@ -142,6 +142,9 @@ def check_options(**options) -> None:
     for name in ("force_scale", "rotation_scale", "hold_tolerance", "reach_scale", "window"):
         if options.get(name) is not None:
             _checks.real(name, options[name], above=0.0)
+    for name in ("hold_scale", "disturbance_scale", "gap_scale"):  # inf: unbounded
+        if options.get(name) is not None:
+            _checks.real(name, options[name], above=0.0, unit="m", infinite=True)
     if options.get("diverged_penalty") is not None:
         _checks.real("diverged_penalty", options["diverged_penalty"], at_least=0.0)
 
@@ -207,17 +210,11 @@ def grasp_cost(
             SMOOTH_DISTURBANCE_SCALE if disturbance_scale is None else disturbance_scale
         )
         gap_scale = SMOOTH_GAP_SCALE if gap_scale is None else gap_scale
-    for name, scale in (
-        ("hold_scale", hold_scale),
-        ("disturbance_scale", disturbance_scale),
-        ("gap_scale", gap_scale),
-    ):
-        if scale is not None and not float(scale) > 0:
-            raise ValueError(f"{name} must be > 0 [m] (or inf); got {scale}")
     check_options(
         force_low=force_low, force_high=force_high, force_scale=force_scale,
         rotation_scale=rotation_scale, hold_tolerance=hold_tolerance, reach_scale=reach_scale,
-        window=window, diverged_penalty=diverged_penalty,
+        window=window, diverged_penalty=diverged_penalty, hold_scale=hold_scale,
+        disturbance_scale=disturbance_scale, gap_scale=gap_scale,
     )  # fmt: skip
     weights = check_weights(dict(DEFAULT_WEIGHTS, **(weights or {})))
     targets = jnp.asarray(targets)

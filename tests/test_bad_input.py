@@ -47,6 +47,7 @@ def raises(match, fn, *args, **kwargs):
         ({"force_scale": 0.0}, "force_scale = 0.0 must be > 0.0"),
         ({"force_low": 10.0, "force_high": 1.0}, "force_high = 1.0 must be > 10.0 [N]"),
         ({"window": -0.1}, "window = -0.1 must be > 0.0"),
+        ({"hold_scale": -0.02}, "hold_scale = -0.02 must be > 0.0 [m]"),
         ({"ctrl_dtt": 0.02}, "unknown options ['ctrl_dtt']: neither Objective fields"),
         ({"cost_options": (("arrival_time", 0.3),)}, "['arrival_time'] are set by the objective"),
         ({"objects": mjx_hand.nominal_objects(0.8)._replace(friction=np.array([-0.1]))},

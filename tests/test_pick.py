@@ -362,7 +362,7 @@ def test_smooth_hold_is_bounded_at_its_scale_and_the_old_hold_unchanged():
             1e-4 * 1e-4 / 2e-4, rel=1e-9
         )
         for bad in (0.0, -0.01):
-            with pytest.raises(ValueError, match=r"hold_scale must be > 0 \[m\]"):
+            with pytest.raises(ValueError, match=rf"hold_scale = {bad} must be > 0.0 \[m\]"):
                 hold(0.01, hold_scale=bad)
 
 
@@ -435,7 +435,9 @@ def test_smooth_disturbance_and_reach_are_bounded_at_their_scales():
             np.testing.assert_array_equal(total, [penalty])
         for name in ("disturbance_scale", "gap_scale"):
             for bad in (0.0, -0.01, float("nan")):
-                with pytest.raises(ValueError, match=rf"{name} must be > 0 \[m\]"):
+                with pytest.raises(
+                    ValueError, match=rf"{name} = {bad} must be (> 0.0|finite) \[m\]"
+                ):
                     reach(0.01, **{name: bad})
 
 
