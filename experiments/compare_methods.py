@@ -62,8 +62,15 @@ def main(argv=None):
                    help="gradient: contacts this many times softer at the first step, annealed "
                         "to the model as it is by 3/4 of the steps; every step scored unsoftened "
                         "(1: off)")  # fmt: skip
+    p.add_argument("--perturbations", type=int, default=0,
+                   help="gradient: average each step's gradient over this many (even) antithetic "
+                        "perturbations of width --sigma in logit(u); a step costs that many plain "
+                        "ones (0: off)")  # fmt: skip
+    p.add_argument("--sigma", type=float, default=0.25,
+                   help="the perturbations' standard deviation in logit(u)")  # fmt: skip
     p.add_argument("--ratio", type=float, default=None,
-                   help="FRE of one gradient step per start and object (default: measured here)")  # fmt: skip
+                   help="FRE of one plain gradient step per start and object (default: measured "
+                        "here, perturbations included)")  # fmt: skip
     p.add_argument("--reference", type=int, default=None,
                    help="settings for the best known cost: Sobol and CEM (default 128; 2048)")  # fmt: skip
     p.add_argument("--best-known-from", default=None,
@@ -101,6 +108,8 @@ def run(args, folder):
         "seeds": args.seeds, "weights": objective.weights, "regimes": {},
         "gradient_optimizer": args.optimizer,
         "gradient_soften": args.soften,
+        "gradient_perturbations": args.perturbations,
+        "gradient_sigma": args.sigma,
         "device": str(jax.devices()[0].device_kind),
     }  # fmt: skip
     arrays = {}
@@ -226,7 +235,9 @@ def gradient(args, objective, space, S, budget, ratio, forward):
         forward_seconds = forward_time(objective, space, starts)
         steps = budget  # an upper bound: the run stops when the measured cost reaches the budget
     else:
-        # With softening every step is also scored unsoftened: one forward evaluation more.
+        # A step with K perturbations costs K plain ones; with softening every step is
+        # also scored unsoftened: one forward evaluation more.
+        ratio = ratio * max(args.perturbations, 1)
         steps = max(1, int(budget // ((ratio + (args.soften > 1)) * args.starts)))
     softening = None
     if args.soften > 1:
@@ -235,7 +246,7 @@ def gradient(args, objective, space, S, budget, ratio, forward):
         loss, space, starts, steps, learning_rate=args.learning_rate, rollouts_per_step=ratio,
         directions=args.directions, forward=forward if args.directions or softening else None,
         forward_seconds=forward_seconds, budget=budget / args.starts, method=args.optimizer,
-        softening=softening,
+        softening=softening, perturbations=args.perturbations, sigma=args.sigma, seed=args.seed,
     )  # fmt: skip
     ratio = result.rollouts_per_evaluation
     print(f"gradient: {result.best.shape[1]} steps of {S} starts; a step costs {ratio:.2f} forward "

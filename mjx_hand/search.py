@@ -226,7 +226,7 @@ def gradient_descent(
     clip_norm: float = 1.0, rollouts_per_step: float | None = 1.0, directions: int = 0,
     forward=None, probe_every: int = 4, seed: int = 0, forward_seconds: float | None = None,
     budget: float | None = None, method: str = "adam", memory_size: int = 10,
-    linesearch_steps: int = 8, softening=None,
+    linesearch_steps: int = 8, softening=None, perturbations: int = 0, sigma: float = 0.25,
 ):  # fmt: skip
     """Batched multi-start Adam or L-BFGS on ``z = logit(u)``, from ``starts (S, D)`` unit
     coordinates.
@@ -267,6 +267,17 @@ def gradient_descent(
     ``forward``'s (required) on the model as it is, one forward evaluation more
     per step, counted in the step's cost. ``extra["softening"]``: the factor
     at each step.
+
+    ``perturbations`` ``K`` > 0 (even; Adam only): the gradient of the cost
+    smoothed by a Gaussian of width ``sigma`` in ``z``, estimated as the mean of
+    the autodiff gradients at ``K`` points ``z + sigma eps`` per element, in
+    antithetic pairs (``eps`` and ``-eps``, drawn from ``seed``). Where contact
+    makes the cost jagged at the step's scale, this is the slope of the cost
+    averaged over the neighbourhood the step moves in. The iterate itself is not
+    evaluated: each step records the lowest of its ``K`` evaluated settings (and
+    that setting), so the best-so-far is over settings the method actually
+    rolled out. A step costs ``K`` times a plain one (``rollouts_per_step``
+    must count it; measured, it does).
     """
     if np.ndim(starts) != 2:
         raise ValueError(f"starts has shape {np.shape(starts)}; expected (S, {space.dims})")
@@ -274,6 +285,18 @@ def gradient_descent(
     if rollouts_per_step is None and forward_seconds is None:
         raise ValueError("rollouts_per_step=None (measured) needs forward_seconds")
     S, D = starts.shape
+    K = _checks.integer("perturbations", perturbations, at_least=0)
+    if K:
+        if K % 2:
+            raise ValueError(
+                f"perturbations = {K} must be even: they come in antithetic pairs (eps, -eps)"
+            )
+        if method != "adam":
+            raise ValueError(
+                f"perturbations need method='adam' (got {method!r}): L-BFGS's line search "
+                "evaluates the unsmoothed cost along its direction"
+            )
+        sigma = _checks.real("sigma", sigma, above=0.0)
     if softening is not None and forward is None:
         raise ValueError(
             "softening needs forward (a forward-only evaluation on the model as it is): "
@@ -297,9 +320,13 @@ def gradient_descent(
         settings = space.decode(jax.nn.sigmoid(z))
         return loss(*settings) if softening is None else loss(*settings, factor)
 
-    def total(z, factor):
-        values = objective(z, factor)
-        return jnp.sum(values), values
+    def total(z, factor, noise):
+        if not K:
+            values = objective(z, factor)
+            return jnp.sum(values), values
+        # (K, S) values at z + sigma * noise; the mean over K of each element's gradient.
+        values = objective((z[None] + sigma * noise).reshape(K * S, D), factor).reshape(K, S)
+        return jnp.sum(values) / K, values
 
     def update(grad, state, z, values, factor):
         if method == "adam":
@@ -314,8 +341,8 @@ def gradient_descent(
         return jax.vmap(one)(grad, state, z, values)  # each element on its own
 
     @jax.jit
-    def step(z, state, factor):
-        (_, values), grad = jax.value_and_grad(total, has_aux=True)(z, factor)
+    def step(z, state, factor, noise):
+        (_, values), grad = jax.value_and_grad(total, has_aux=True)(z, factor, noise)
         bad = ~jnp.isfinite(grad)
         grad = jnp.where(bad, 0.0, grad)
         updates, state = update(grad, state, z, values, factor)
@@ -338,7 +365,13 @@ def gradient_descent(
     ratio = None if rollouts_per_step is None else rollouts_per_step + scoring
     step_seconds = []
     compile_clock = time.perf_counter()
-    step = step.lower(z, state, factor_at(0)).compile()
+    noise_rng = np.random.default_rng([seed, 19])
+
+    def noise_at():  # (K, S, D) antithetic pairs; (0, S, D) without perturbations
+        half = noise_rng.standard_normal((K // 2, S, D)).astype(np.float32)
+        return jnp.asarray(np.concatenate([half, -half]))
+
+    step = step.lower(z, state, factor_at(0), noise_at()).compile()
     compile_seconds = time.perf_counter() - compile_clock
     rng = np.random.default_rng([seed, 13])
     values, points, seconds, cosines, zeroed, factors = [], [], [], [], [], []
@@ -347,14 +380,20 @@ def gradient_descent(
         before = np.asarray(z)
         begin = time.perf_counter()
         factor = factor_at(k)
-        z, state, v, g, bad = step(z, state, factor)
+        noise = noise_at()
+        z, state, v, g, bad = step(z, state, factor, noise)
         v, g = np.asarray(v), np.asarray(g)
         step_seconds.append(time.perf_counter() - begin)
+        point = _sigmoid(before)
         if softening is not None:  # scored on the model as it is: one forward evaluation
-            v = np.asarray(forward(_sigmoid(before)), v.dtype)
+            v = np.asarray(forward(point), v.dtype)
+        elif K:  # the lowest of the K settings evaluated around each element
+            lowest = np.argmin(np.where(np.isfinite(v), v, np.inf), axis=0)  # (S,)
+            v = v[lowest, np.arange(S)]
+            point = _sigmoid(before + sigma * np.asarray(noise)[lowest, np.arange(S)])
         factors.append(float(factor))
         values.append(v)
-        points.append(_sigmoid(before))
+        points.append(point)
         zeroed.append(np.asarray(bad))
         seconds.append(time.perf_counter() - clock)
         if rollouts_per_step is None:

@@ -510,6 +510,49 @@ def test_gradient_descent_converges_each_start_on_its_own():
     assert result.extra["zeroed"].sum() == 0
 
 
+def test_perturbations_smooth_a_ripple_that_traps_the_plain_gradient():
+    """A bowl under a ripple whose slope is steeper than the bowl's everywhere: plain Adam
+    stops in a trough near its start; with antithetic perturbations wider than the ripple
+    the averaged gradient is the bowl's, and each start reaches the global trough.
+    What it records is a setting it evaluated (its loss, recomputed, is the recorded best),
+    and the perturbations are seeded."""
+    space = search.Space(
+        np.zeros((3, 1)) + np.array([[0.0], [1.0], [2.0]]), np.array([0.5, 0.5]), "full"
+    )
+    omega, amplitude = 2 * np.pi / 0.05, 8e-3  # ripple slope 1.0 > the bowl's 0.7 at most
+
+    def loss(durations, accels):
+        del accels
+        bowl = jnp.sum(jnp.square(durations - 0.4), axis=-1)
+        return bowl + amplitude * jnp.sum(jnp.sin(omega * durations), axis=-1)
+
+    starts = np.array([[0.9, 0.9, 0.5, 0.5, 0.5], [0.1, 0.2, 0.5, 0.5, 0.5]])
+    plain = search.gradient_descent(loss, space, starts, 200, learning_rate=0.1)
+    run = functools.partial(
+        search.gradient_descent, loss, space, starts, 200, learning_rate=0.1,
+        perturbations=8, sigma=0.6,
+    )  # fmt: skip
+    smoothed = run(seed=3)
+    plain_at = np.asarray(space.decode(plain.best_u)[0])
+    smoothed_at = np.asarray(space.decode(smoothed.best_u)[0])
+    start_at = np.asarray(space.decode(starts)[0])
+    assert np.all(np.abs(plain_at - start_at) < 0.05)  # trapped within a ripple of its start
+    # The global minimum is the ripple's trough at 0.3875 (sin(omega d) = -1 nearest 0.4):
+    # 2 * 0.0125^2 - 2 * 8e-3 = -0.0157; the next troughs (0.3375, 0.4375) are above -0.0133.
+    np.testing.assert_allclose(smoothed_at, 0.3875, atol=8e-3)
+    assert np.all(smoothed.best[:, -1] < -0.014)
+    recomputed = np.asarray(loss(*space.decode(jnp.asarray(smoothed.best_u, jnp.float32))))
+    np.testing.assert_allclose(recomputed, smoothed.best[:, -1], rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(run(seed=3).best, smoothed.best)
+    assert not np.array_equal(run(seed=4).best, smoothed.best)
+    with pytest.raises(ValueError, match=r"perturbations = 3 must be even"):
+        search.gradient_descent(loss, space, starts, 2, perturbations=3)
+    with pytest.raises(ValueError, match=r"perturbations need method='adam' \(got 'lbfgs'\)"):
+        search.gradient_descent(loss, space, starts, 2, perturbations=2, method="lbfgs")
+    with pytest.raises(ValueError, match=r"sigma = 0.0 must be > 0"):
+        search.gradient_descent(loss, space, starts, 2, perturbations=2, sigma=0.0)
+
+
 def test_lbfgs_converges_each_start_on_its_own_state():
     """L-BFGS per element: on an ill-conditioned bowl each start converges, and a start's
     iterates are the same alone as in a batch (its curvature pairs are its own; a shared
