@@ -49,6 +49,11 @@ def main(argv=None):
                         "annealed to the model as it is by 3/4 of the steps (1: off)")  # fmt: skip
     p.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam",
                    help="--method gradient's optimizer (lbfgs: per element, with a line search)")  # fmt: skip
+    p.add_argument("--perturbations", type=int, default=0,
+                   help="--method gradient: average each step's gradient over this many (even) "
+                        "antithetic perturbations of width --sigma in logit(u) (0: off)")  # fmt: skip
+    p.add_argument("--sigma", type=float, default=0.25,
+                   help="the perturbations' standard deviation in logit(u)")  # fmt: skip
     p.add_argument("--objects", type=int, default=None, help="training objects (default 8; 2)")
     p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 64; 8)")
     args = p.parse_args(argv)
@@ -135,7 +140,8 @@ def main(argv=None):
 
 def gradient(args, objective, space, forward):
     """Batched Adam or L-BFGS from the task's timing and ``starts - 1`` perturbed starts
-    (with ``--soften``: on softened contacts, every step scored by ``forward`` unsoftened)."""
+    (with ``--soften``: on softened contacts, every step scored by ``forward`` unsoftened;
+    with ``--perturbations``: each step's gradient averaged around the iterate)."""
     from mjx_hand import search
 
     starts = search.perturbed_starts(space, args.starts, seed=args.seed)
@@ -149,6 +155,9 @@ def gradient(args, objective, space, forward):
         method=args.optimizer,
         forward=forward if softening else None,
         softening=softening,
+        perturbations=args.perturbations,
+        sigma=args.sigma,
+        seed=args.seed,
     )
 
 

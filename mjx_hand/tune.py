@@ -12,6 +12,12 @@ map to valid plans for *any* value, so every iterate is feasible:
 - via points (``tune_points``, interior points only, the start and the grasp
   stay put): ``points + point_range tanh(psi)``.
 
+With ``perturbations=K`` each step's gradient is the mean of the autodiff
+gradients at ``K`` antithetic perturbations ``params + sigma eps`` of each
+element's tuned parameters (the slope of the cost smoothed over the
+neighbourhood, where contact makes it jagged); the step then records the
+lowest of its ``K`` evaluated settings, not the unevaluated iterate.
+
 Each element's gradient is clipped to norm ``clip_norm`` on its own, so one
 element's large gradient does not shrink another's step. The cost of every
 term at every step is kept (``history``); the best iterate of each element is
@@ -59,13 +65,14 @@ class TuneResult(NamedTuple):
     history: dict
     """name -> (steps, B): ``total``, every term of :data:`mjx_hand.TERMS`,
     ``grad_norm`` (before clipping), ``feasible`` and ``diverged``, at each
-    step's iterate (before its update)."""
+    step's iterate (before its update; with ``perturbations``, at the lowest of the
+    step's evaluated settings around it)."""
     steps: int
     """Steps run (including those before a resume)."""
     stopped_early: bool
     rollouts: int
-    """Rollouts run: ``steps * B`` times the objective's object variants (each a forward
-    and a backward pass)."""
+    """Rollouts run: ``steps * B`` times the objective's object variants and the
+    perturbations (each a forward and a backward pass)."""
     params: dict
     """The final unconstrained parameters (name -> (B, ...)) ..."""
     opt_state: object
@@ -88,6 +95,8 @@ def tune(
     duration_range: tuple[float, float] = (0.5, 1.5),
     point_range: float = 0.05,
     init_noise: float = 0.0,
+    perturbations: int = 0,
+    sigma: float = 0.25,
     seed: int = 0,
     patience: int | None = None,
     min_delta: float = 1e-3,
@@ -118,6 +127,12 @@ def tune(
       point_range: largest via-point offset [rad].
       init_noise: standard deviation of Gaussian noise on the start
         parameters (random restarts; reproducible through ``seed``).
+      perturbations: ``K`` (even, 0: off): average each step's gradient over
+        ``K`` perturbations of the tuned parameters, ``eps`` and ``-eps`` in
+        pairs, drawn from ``seed`` and the step (a resumed run draws the same);
+        a step costs ``K`` plain ones.
+      sigma: the perturbations' standard deviation, in the unconstrained
+        parameters (module doc).
       patience: stop once no element improved by ``min_delta`` (relative)
         for this many steps; None: run all steps.
       checkpoint: npz path to save to and resume from. The configuration is
@@ -174,6 +189,13 @@ def tune(
         _checks.real("learning_rate", learning_rate, above=0.0)
     point_range = _checks.real("point_range", point_range, at_least=0.0, unit="rad")
     init_noise = _checks.real("init_noise", init_noise, at_least=0.0)
+    K = _checks.integer("perturbations", perturbations, at_least=0)
+    if K % 2:
+        raise ValueError(
+            f"perturbations = {K} must be even: they come in antithetic pairs (eps, -eps)"
+        )
+    if K:
+        sigma = _checks.real("sigma", sigma, above=0.0)
     _checks.real("min_delta", min_delta, at_least=0.0)
     longest = float(np.max(np.sum(durations * high, axis=-1)))
     if longest > objective.max_duration * (1 + 1e-6):
@@ -205,7 +227,7 @@ def tune(
     active = [name for name, on in zip(NAMES, flags, strict=True) if on]
 
     step, decode = _functions(
-        objective, flags, clip_norm, point_range, optimizer_key, optimizer, mesh
+        objective, flags, clip_norm, point_range, optimizer_key, optimizer, mesh, K, sigma
     )
     params = _sharding.shard_batch(params, mesh)
     fixed = _sharding.shard_batch(fixed, mesh)
@@ -227,6 +249,8 @@ def tune(
                 "clip_norm": clip_norm,
                 "learning_rate": float(learning_rate),
                 "optimizer_state": str(jax.tree.structure(opt_state)),
+                # Only when on, so checkpoints written before the option still resume.
+                **({"perturbations": K, "sigma": float(sigma)} if K else {}),
             }
         )
     )
@@ -252,8 +276,8 @@ def tune(
     k = start
     try:
         while k < steps and not stopped_early:
-            before = params
-            params, opt_state, evaluation, norm = step(params, opt_state, fixed)
+            noise = _perturbation_noise(params, active, K, seed, k)
+            params, opt_state, evaluation, evaluated, norm = step(params, opt_state, fixed, noise)
             row = {"total": np.asarray(evaluation.cost.total)}
             row.update({name: np.asarray(evaluation.cost.terms[name]) for name in TERMS})
             row["grad_norm"] = np.asarray(norm)
@@ -262,7 +286,7 @@ def tune(
             for name in columns:
                 history[name].append(row[name])
             lower = row["total"] < best_total
-            for name, value in before.items():
+            for name, value in evaluated.items():
                 best[name] = np.where(
                     lower.reshape((-1,) + (1,) * (value.ndim - 1)), np.asarray(value), best[name]
                 )
@@ -311,7 +335,7 @@ def tune(
         history=stacked,
         steps=k,
         stopped_early=bool(stopped_early),
-        rollouts=k * B * getattr(objective, "num_variants", 1),
+        rollouts=k * B * max(K, 1) * getattr(objective, "num_variants", 1),
         params=jax.device_get(params),
         opt_state=jax.device_get(opt_state),
     )
@@ -342,10 +366,11 @@ def clip_per_element(max_norm: float) -> optax.GradientTransformation:
 _FUNCTIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimizer, mesh):
+def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimizer, mesh, K, sigma):
     """The jitted step and decoder, built once per objective, tuning options and mesh."""
     cache = _FUNCTIONS.setdefault(objective, {})
-    key = (flags, clip_norm, point_range, optimizer_key, tuple(d.id for d in mesh.devices.flat))
+    devices = tuple(d.id for d in mesh.devices.flat)
+    key = (flags, clip_norm, point_range, optimizer_key, devices, K, float(sigma) if K else None)
     if key in cache:
         return cache[key]
     active = [name for name, on in zip(NAMES, flags, strict=True) if on]
@@ -353,13 +378,31 @@ def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimize
     def decode(params, fixed):
         return _decode(params, fixed, flags, point_range)
 
-    def loss(params, fixed):
-        evaluation = objective.evaluate(*decode(params, fixed))
-        return jnp.sum(evaluation.cost.total), evaluation
+    def loss(params, fixed, noise):
+        if not K:
+            evaluation = objective.evaluate(*decode(params, fixed))
+            return jnp.sum(evaluation.cost.total), (evaluation, params)
+
+        # K perturbed copies of the batch, k-major: element k * B + b is b's k-th.
+        def tile(x, offset=0.0):
+            tiled = jnp.broadcast_to(x[None] + offset, (K, *x.shape))
+            return tiled.reshape(K * x.shape[0], *x.shape[1:])
+
+        perturbed = {k: tile(v, sigma * noise[k] if k in noise else 0.0) for k, v in params.items()}
+        evaluation = objective.evaluate(*decode(perturbed, jax.tree.map(tile, fixed)))
+        total = evaluation.cost.total.reshape(K, -1)  # (K, B)
+        lowest = jnp.argmin(jnp.where(jnp.isfinite(total), total, jnp.inf), axis=0)
+
+        def pick(x):  # (K * B, ...) -> (B, ...): each element's lowest evaluated setting
+            x = x.reshape(K, -1, *x.shape[1:])
+            return x[lowest, jnp.arange(x.shape[1])]
+
+        chosen = jax.tree.map(pick, (evaluation, jax.lax.stop_gradient(perturbed)))
+        return jnp.sum(total) / K, chosen
 
     @jax.jit
-    def step(params, opt_state, fixed):
-        grads, evaluation = jax.grad(loss, has_aux=True)(params, fixed)
+    def step(params, opt_state, fixed, noise):
+        grads, (evaluation, evaluated) = jax.grad(loss, has_aux=True)(params, fixed, noise)
         grads = {k: v for k, v in grads.items() if k in active}
         norm = element_norms(grads)  # before clipping (the chain's first transformation)
         trainable = {k: params[k] for k in active}
@@ -369,10 +412,23 @@ def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimize
         batch = norm.shape[0]
         params = _sharding.constrain_like_batch({**params, **trainable}, mesh, batch)
         opt_state = _sharding.constrain_like_batch(opt_state, mesh, batch)
-        return params, opt_state, evaluation, norm
+        return params, opt_state, evaluation, evaluated, norm
 
     cache[key] = (step, jax.jit(decode))
     return cache[key]
+
+
+def _perturbation_noise(params, active, K, seed, k) -> dict:
+    """Step ``k``'s ``(K, B, ...)`` antithetic noise for each tuned parameter (empty if
+    ``K`` is 0); drawn from ``seed`` and ``k`` alone, so a resumed run draws the same."""
+    if not K:
+        return {}
+    rng = np.random.default_rng([seed, 19, k])
+    noise = {}
+    for name in active:
+        half = rng.standard_normal((K // 2, *np.shape(params[name]))).astype(np.float32)
+        noise[name] = np.concatenate([half, -half])
+    return noise
 
 
 def _initial_params(fixed, durations, accels, low, high, noise, seed, tune_points, point_range):

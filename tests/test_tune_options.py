@@ -89,3 +89,49 @@ def test_the_tuning_step_is_traced_once():
 
     tune(Counting(), START_DURATIONS, START_ACCELS, steps=5, **QUIET)
     assert Counting.traces == 1
+
+
+class RippleCost(PlanCost):
+    """PlanCost plus a ripple in the total duration whose slope (1.26) is steeper than the
+    duration term's (1): a local minimum every 0.2 s."""
+
+    def evaluate(self, durations, accels, points):
+        import jax.numpy as jnp
+
+        evaluation = super().evaluate(durations, accels, points)
+        ripple = 0.04 * jnp.sin(2 * np.pi / 0.2 * jnp.sum(durations, axis=-1))
+        return evaluation._replace(
+            cost=evaluation.cost._replace(total=evaluation.cost.total + ripple)
+        )
+
+    def fingerprint(self):
+        return {**super().fingerprint(), "ripple": True}
+
+
+def test_perturbations_average_the_gradient_over_a_ripple(tmp_path):
+    """Plain Adam stays in the ripple's trough by its start; with perturbations wider than the
+    ripple the averaged gradient is the duration term's, and the durations fall towards their
+    lower bound. The best returned is a setting that was evaluated (the objective, called
+    again, gives its total), and a resumed run draws the same perturbations."""
+    objective = RippleCost(effort=0.0)
+    options = dict(steps=100, optimizer=optax.adam(0.03), **QUIET)
+    plain = tune(objective, START_DURATIONS, START_ACCELS, **options)
+    smoothed = tune(objective, START_DURATIONS, START_ACCELS, perturbations=4, sigma=0.6, **options)
+    start_sum = START_DURATIONS.sum(-1)
+    assert np.all(np.abs(plain.durations.sum(-1) - start_sum) < 0.1)  # within its trough
+    assert np.all(smoothed.durations.sum(-1) < start_sum - 0.6)  # lower bound: 0.5 x start
+    assert np.all(smoothed.total < plain.total - 0.5)
+    again = objective.evaluate(smoothed.durations, smoothed.accels, smoothed.points)
+    np.testing.assert_allclose(np.asarray(again.cost.total), smoothed.total, rtol=1e-5)
+    assert smoothed.rollouts == 4 * plain.rollouts
+
+    path = str(tmp_path / "ripple.npz")
+    kw = dict(perturbations=4, sigma=0.6, checkpoint=path, checkpoint_every=50, **options)
+    tune(objective, START_DURATIONS, START_ACCELS, **{**kw, "steps": 50})
+    resumed = tune(objective, START_DURATIONS, START_ACCELS, **kw)
+    np.testing.assert_array_equal(resumed.history["total"], smoothed.history["total"])
+    np.testing.assert_array_equal(resumed.durations, smoothed.durations)
+    with pytest.raises(ValueError, match=r"perturbations = 3 must be even"):
+        tune(objective, START_DURATIONS, START_ACCELS, perturbations=3, **options)
+    with pytest.raises(ValueError, match=r"sigma = -1.0 must be > 0"):
+        tune(objective, START_DURATIONS, START_ACCELS, perturbations=2, sigma=-1.0, **options)
