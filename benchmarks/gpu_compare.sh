@@ -7,11 +7,14 @@
 # 16 seeds x 8 starts x 8 objects = 1024 rollouts per step. metrics.json is written as
 # each method ends, so a call cut short keeps what it finished. Results in $OUT/<methods>/.
 # BEST_KNOWN=<an earlier call's metrics.json> reuses its reference instead of running it again.
-#   OUT=... [BUDGET=512] [REFERENCE=256] [BEST_KNOWN=...] bash benchmarks/gpu_compare.sh [METHODS]
+# ARGS: more compare_methods flags (e.g. "--perturbations 4 --sigma 0.3"); NAME: the results'
+# folder name (default the methods, joined by '-').
+#   OUT=... [BUDGET=512] [REFERENCE=256] [BEST_KNOWN=...] [ARGS=...] [NAME=...] \
+#     bash benchmarks/gpu_compare.sh [METHODS]
 set -u
 OUT=${OUT:-gpu-out}
 METHODS=${1:-cem,gradient}
-NAME=${METHODS//,/-}
+NAME=${NAME:-${METHODS//,/-}}
 mkdir -p "$OUT"
 DEMO=0 bash "$(dirname "$0")/gpu_install_check.sh"
 PY=$(cat /tmp/lspb-python)
@@ -19,6 +22,6 @@ nvidia-smi --query-gpu=name,memory.total --format=csv > "$OUT/gpu.txt" 2>&1
 start=$SECONDS
 $PY -u experiments/compare_methods.py --regimes full --methods "$METHODS" --seeds 16 \
   --population 32 --starts 8 --objects 8 --held-out 64 --budget "${BUDGET:-512}" \
-  --reference "${REFERENCE:-256}" ${BEST_KNOWN:+--best-known-from "$BEST_KNOWN"} \
+  --reference "${REFERENCE:-256}" ${BEST_KNOWN:+--best-known-from "$BEST_KNOWN"} ${ARGS:-} \
   --out "$OUT" --name "$NAME" > "$OUT/$NAME.txt" 2>&1
 echo "compare_methods rc=$? in $((SECONDS - start)) s" >> "$OUT/$NAME.txt"
