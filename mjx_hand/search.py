@@ -35,7 +35,7 @@ import optax
 import lspb_jax
 from lspb_jax import _validate
 from mjx_hand import _checks
-from mjx_hand.tune import clip_per_element
+from mjx_hand.tune import check_perturbations, clip_per_element, perturbation_noise
 
 _MARGIN = 0.05  # accels_from_params' default margin: factor = 1 + margin + softplus(theta)
 
@@ -285,18 +285,12 @@ def gradient_descent(
     if rollouts_per_step is None and forward_seconds is None:
         raise ValueError("rollouts_per_step=None (measured) needs forward_seconds")
     S, D = starts.shape
-    K = _checks.integer("perturbations", perturbations, at_least=0)
-    if K:
-        if K % 2:
-            raise ValueError(
-                f"perturbations = {K} must be even: they come in antithetic pairs (eps, -eps)"
-            )
-        if method != "adam":
-            raise ValueError(
-                f"perturbations need method='adam' (got {method!r}): L-BFGS's line search "
-                "evaluates the unsmoothed cost along its direction"
-            )
-        sigma = _checks.real("sigma", sigma, above=0.0)
+    K, sigma = check_perturbations(perturbations, sigma)
+    if K and method != "adam":
+        raise ValueError(
+            f"perturbations need method='adam' (got {method!r}): L-BFGS's line search "
+            "evaluates the unsmoothed cost along its direction"
+        )
     if softening is not None and forward is None:
         raise ValueError(
             "softening needs forward (a forward-only evaluation on the model as it is): "
@@ -365,13 +359,13 @@ def gradient_descent(
     ratio = None if rollouts_per_step is None else rollouts_per_step + scoring
     step_seconds = []
     compile_clock = time.perf_counter()
-    noise_rng = np.random.default_rng([seed, 19])
 
-    def noise_at():  # (K, S, D) antithetic pairs; (0, S, D) without perturbations
-        half = noise_rng.standard_normal((K // 2, S, D)).astype(np.float32)
-        return jnp.asarray(np.concatenate([half, -half]))
+    def noise_at(k):  # (K, S, D) antithetic pairs; (0, S, D) without perturbations
+        if not K:
+            return jnp.zeros((0, S, D), jnp.float32)
+        return jnp.asarray(perturbation_noise({"z": z}, ["z"], K, seed, k)["z"])
 
-    step = step.lower(z, state, factor_at(0), noise_at()).compile()
+    step = step.lower(z, state, factor_at(0), noise_at(0)).compile()
     compile_seconds = time.perf_counter() - compile_clock
     rng = np.random.default_rng([seed, 13])
     values, points, seconds, cosines, zeroed, factors = [], [], [], [], [], []
@@ -380,7 +374,7 @@ def gradient_descent(
         before = np.asarray(z)
         begin = time.perf_counter()
         factor = factor_at(k)
-        noise = noise_at()
+        noise = noise_at(k)
         z, state, v, g, bad = step(z, state, factor, noise)
         v, g = np.asarray(v), np.asarray(g)
         step_seconds.append(time.perf_counter() - begin)

@@ -189,13 +189,7 @@ def tune(
         _checks.real("learning_rate", learning_rate, above=0.0)
     point_range = _checks.real("point_range", point_range, at_least=0.0, unit="rad")
     init_noise = _checks.real("init_noise", init_noise, at_least=0.0)
-    K = _checks.integer("perturbations", perturbations, at_least=0)
-    if K % 2:
-        raise ValueError(
-            f"perturbations = {K} must be even: they come in antithetic pairs (eps, -eps)"
-        )
-    if K:
-        sigma = _checks.real("sigma", sigma, above=0.0)
+    K, sigma = check_perturbations(perturbations, sigma)
     _checks.real("min_delta", min_delta, at_least=0.0)
     longest = float(np.max(np.sum(durations * high, axis=-1)))
     if longest > objective.max_duration * (1 + 1e-6):
@@ -276,7 +270,7 @@ def tune(
     k = start
     try:
         while k < steps and not stopped_early:
-            noise = _perturbation_noise(params, active, K, seed, k)
+            noise = perturbation_noise(params, active, K, seed, k)
             params, opt_state, evaluation, evaluated, norm = step(params, opt_state, fixed, noise)
             row = {"total": np.asarray(evaluation.cost.total)}
             row.update({name: np.asarray(evaluation.cost.terms[name]) for name in TERMS})
@@ -418,7 +412,18 @@ def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimize
     return cache[key]
 
 
-def _perturbation_noise(params, active, K, seed, k) -> dict:
+def check_perturbations(perturbations, sigma) -> tuple[int, float]:
+    """``(K, sigma)`` checked: ``K`` an even count >= 0 (antithetic pairs), ``sigma`` > 0
+    when ``K`` is not 0."""
+    K = _checks.integer("perturbations", perturbations, at_least=0)
+    if K % 2:
+        raise ValueError(
+            f"perturbations = {K} must be even: they come in antithetic pairs (eps, -eps)"
+        )
+    return K, (_checks.real("sigma", sigma, above=0.0) if K else sigma)
+
+
+def perturbation_noise(params, active, K, seed, k) -> dict:
     """Step ``k``'s ``(K, B, ...)`` antithetic noise for each tuned parameter (empty if
     ``K`` is 0); drawn from ``seed`` and ``k`` alone, so a resumed run draws the same."""
     if not K:
