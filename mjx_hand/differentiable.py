@@ -3,7 +3,8 @@
 MJX 3.17 runs its constraint solver's main loop (CG/Newton) with
 ``jax.lax.while_loop`` (``mujoco/mjx/_src/solver.py``, ``solve``), which reverse
 mode cannot differentiate; with ``iterations = 1`` there is no loop, but one
-iteration is wrong physics and gives exploding gradients (shared/GPU.md).
+iteration is wrong physics and gives exploding gradients (the project's GPU
+notes, outside this repository).
 MJX offers no switch for this yet (upstream issue google-deepmind/mujoco#2259).
 
 :func:`step` runs ``mjx.step`` while the solver module's ``jax`` global is a
