@@ -85,6 +85,19 @@ def results_folder(out: str, name: str | None = None) -> str:
     return folder
 
 
+def check_gradient_options(parser, args) -> None:
+    """Refuse bad ``--perturbations``/``--sigma`` (and L-BFGS with perturbations) before
+    anything runs, as argparse refuses a bad flag."""
+    from mjx_hand.tune import check_perturbations
+
+    try:
+        K, _ = check_perturbations(args.perturbations, args.sigma)
+    except ValueError as err:
+        parser.error(f"{err} (--perturbations, --sigma)")
+    if K and getattr(args, "optimizer", "adam") != "adam":
+        parser.error("--perturbations needs --optimizer adam (L-BFGS's line search is unsmoothed)")
+
+
 def start(args) -> str:
     """Set up JAX and warnings, and create the results folder (refusing an existing one)."""
     warnings.simplefilter("ignore")

@@ -80,6 +80,7 @@ def main(argv=None):
     p.add_argument("--directions", type=int, default=2,
                    help="random directions of the gradient-vs-central-difference probe (0: off)")  # fmt: skip
     args = p.parse_args(argv)
+    _common.check_gradient_options(p, args)
     folder = _common.start(args)
     clock = _common.Clock()
     metrics = run(args, folder)
@@ -232,7 +233,11 @@ def gradient(args, objective, space, S, budget, ratio, forward):
     loss = _common.mjx_loss(objective)
     forward_seconds = None
     if ratio is None:
-        forward_seconds = forward_time(objective, space, starts)
+        # At the batch a step evaluates (K copies of the starts with perturbations): on a GPU
+        # a batch K times larger takes less than K times as long.
+        forward_seconds = forward_time(
+            objective, space, np.repeat(starts, max(args.perturbations, 1), 0)
+        )
         steps = budget  # an upper bound: the run stops when the measured cost reaches the budget
     else:
         # A step with K perturbations costs K plain ones; with softening every step is

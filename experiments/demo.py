@@ -57,6 +57,7 @@ def main(argv=None):
     p.add_argument("--objects", type=int, default=None, help="training objects (default 8; 2)")
     p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 64; 8)")
     args = p.parse_args(argv)
+    _common.check_gradient_options(p, args)
     folder = _common.start(args)
     clock = _common.Clock()
 
@@ -121,7 +122,11 @@ def main(argv=None):
         "rows": rows,
         "objects": count,
         "held_out": held_count,
-        "settings_evaluated": int(result.best.shape[1]),
+        # A CEM generation's samples, or a gradient step's starts (times its perturbations).
+        "settings_evaluated": int(result.best.shape[1])
+        * (1 if args.method == "cem" else args.starts * max(args.perturbations, 1)),
+        "perturbations": args.perturbations if args.method == "gradient" else None,
+        "sigma": args.sigma if args.method == "gradient" and args.perturbations else None,
         "training_rollouts": None if rollouts is None else int(rollouts[-1]),
         "seconds": {"setup": setup_s, "tuning_with_compile": tune_s, "held_out": held_s},
         "wall_seconds": wall,

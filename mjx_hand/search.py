@@ -249,14 +249,18 @@ def gradient_descent(
       sigmoid's curvature turns the pairs' ``s.y`` negative.
     ``rollouts_per_step``: forward evaluations one element's step costs; None:
     measured, the median step time over ``forward_seconds`` (the time of a
-    forward pass of the batch on the same device), and then the run stops
-    before ``steps`` once ``budget`` forward evaluations per element are spent.
+    forward pass, on the same device, of the batch a step evaluates: ``S``
+    settings, or ``K * S`` with perturbations, the ratio then times ``K``), and
+    the run stops before a step that would take an element past ``budget``
+    forward evaluations (it always takes one).
 
     With ``directions`` > 0 and ``forward(u (N, D)) -> (N,)`` (a forward-only
     evaluation), every ``probe_every`` steps it compares the autodiff
     directional derivatives along that many random unit directions with
-    central differences at the step's scale (the learning rate) and logs their
-    cosine (``extra["cosine"]``, per element; not counted in the budget).
+    central differences at the step's scale (the learning rate; with
+    perturbations their ``sigma``, the scale the averaged gradient describes)
+    and logs their cosine (``extra["cosine"]``, per element; not counted in the
+    budget).
 
     ``softening``: ``progress -> factor >= 1`` (e.g. :func:`annealed_softening`),
     ``progress`` in [0, 1] being the steps done over ``steps``, or with a
@@ -273,11 +277,13 @@ def gradient_descent(
     the autodiff gradients at ``K`` points ``z + sigma eps`` per element, in
     antithetic pairs (``eps`` and ``-eps``, drawn from ``seed``). Where contact
     makes the cost jagged at the step's scale, this is the slope of the cost
-    averaged over the neighbourhood the step moves in. The iterate itself is not
-    evaluated: each step records the lowest of its ``K`` evaluated settings (and
-    that setting), so the best-so-far is over settings the method actually
-    rolled out. A step costs ``K`` times a plain one (``rollouts_per_step``
-    must count it; measured, it does).
+    averaged over the neighbourhood the step moves in. A perturbation whose
+    gradient is not finite is left out of its element's mean (and counted in
+    ``extra["zeroed"]``). The iterate itself is not evaluated: each step records
+    the lowest of its ``K`` evaluated settings (and that setting), so the
+    best-so-far is over settings the method actually rolled out; with
+    ``softening`` it records ``forward`` at the iterate instead, as above. A
+    step costs ``K`` plain ones (a given ``rollouts_per_step`` must count it).
     """
     if np.ndim(starts) != 2:
         raise ValueError(f"starts has shape {np.shape(starts)}; expected (S, {space.dims})")
@@ -314,13 +320,26 @@ def gradient_descent(
         settings = space.decode(jax.nn.sigmoid(z))
         return loss(*settings) if softening is None else loss(*settings, factor)
 
-    def total(z, factor, noise):
+    def total(z, factor):
+        values = objective(z, factor)
+        return jnp.sum(values), values
+
+    def gradient(z, factor, noise):
+        """(values, grad, zeroed): values (S,), or (S, K) at ``z + sigma noise``; grad
+        (S, D), with perturbations the mean of each element's finite ones."""
         if not K:
-            values = objective(z, factor)
-            return jnp.sum(values), values
-        # (K, S) values at z + sigma * noise; the mean over K of each element's gradient.
-        values = objective((z[None] + sigma * noise).reshape(K * S, D), factor).reshape(K, S)
-        return jnp.sum(values) / K, values
+            (_, values), grad = jax.value_and_grad(total, has_aux=True)(z, factor)
+            bad = ~jnp.isfinite(grad)
+            return values, jnp.where(bad, 0.0, grad), jnp.sum(bad, axis=-1)
+        # Element-major (s * K + k), so a batch split over devices keeps each element's own.
+        perturbed = (z[:, None] + sigma * noise).reshape(S * K, D)
+        (_, values), rows = jax.value_and_grad(total, has_aux=True)(perturbed, factor)
+        rows = rows.reshape(S, K, D)
+        ok = jnp.all(jnp.isfinite(rows), axis=-1, keepdims=True)  # (S, K, 1)
+        count = jnp.maximum(jnp.sum(ok, axis=1), 1)
+        grad = jnp.sum(jnp.where(ok, rows, 0.0), axis=1) / count
+        zeroed = jnp.sum(~jnp.isfinite(rows), axis=(1, 2))
+        return values.reshape(S, K), grad, zeroed
 
     def update(grad, state, z, values, factor):
         if method == "adam":
@@ -336,11 +355,9 @@ def gradient_descent(
 
     @jax.jit
     def step(z, state, factor, noise):
-        (_, values), grad = jax.value_and_grad(total, has_aux=True)(z, factor, noise)
-        bad = ~jnp.isfinite(grad)
-        grad = jnp.where(bad, 0.0, grad)
+        values, grad, zeroed = gradient(z, factor, noise)
         updates, state = update(grad, state, z, values, factor)
-        return optax.apply_updates(z, updates), state, values, grad, jnp.sum(bad, axis=-1)
+        return optax.apply_updates(z, updates), state, values, grad, zeroed
 
     def factor_at(k):
         if softening is None:
@@ -360,9 +377,9 @@ def gradient_descent(
     step_seconds = []
     compile_clock = time.perf_counter()
 
-    def noise_at(k):  # (K, S, D) antithetic pairs; (0, S, D) without perturbations
+    def noise_at(k):  # (S, K, D) antithetic pairs; (S, 0, D) without perturbations
         if not K:
-            return jnp.zeros((0, S, D), jnp.float32)
+            return jnp.zeros((S, 0, D), jnp.float32)
         return jnp.asarray(perturbation_noise({"z": z}, ["z"], K, seed, k)["z"])
 
     step = step.lower(z, state, factor_at(0), noise_at(0)).compile()
@@ -382,21 +399,22 @@ def gradient_descent(
         if softening is not None:  # scored on the model as it is: one forward evaluation
             v = np.asarray(forward(point), v.dtype)
         elif K:  # the lowest of the K settings evaluated around each element
-            lowest = np.argmin(np.where(np.isfinite(v), v, np.inf), axis=0)  # (S,)
-            v = v[lowest, np.arange(S)]
-            point = _sigmoid(before + sigma * np.asarray(noise)[lowest, np.arange(S)])
+            lowest = np.argmin(np.where(np.isfinite(v), v, np.inf), axis=1)  # (S,)
+            v = v[np.arange(S), lowest]
+            point = _sigmoid(before + sigma * np.asarray(noise)[np.arange(S), lowest])
         factors.append(float(factor))
         values.append(v)
         points.append(point)
         zeroed.append(np.asarray(bad))
         seconds.append(time.perf_counter() - clock)
         if rollouts_per_step is None:
-            ratio = float(np.median(step_seconds)) / float(forward_seconds) + scoring
-            if budget is not None and (k + 1) * ratio >= budget:
+            ratio = max(K, 1) * float(np.median(step_seconds)) / float(forward_seconds) + scoring
+            if budget is not None and (k + 2) * ratio > budget:  # the next step would pass it
                 break
         if directions and forward is not None and k % probe_every == 0:
             probe = time.perf_counter()
-            cosines.append(_probe(forward, before, g, directions, float(schedule(k)), rng))
+            scale = sigma if K else float(schedule(k))
+            cosines.append(_probe(forward, before, g, directions, scale, rng))
             clock += time.perf_counter() - probe  # diagnostics are not the method's time
     extra = {
         "compile_seconds": compile_seconds,

@@ -15,8 +15,9 @@ map to valid plans for *any* value, so every iterate is feasible:
 With ``perturbations=K`` each step's gradient is the mean of the autodiff
 gradients at ``K`` antithetic perturbations ``params + sigma eps`` of each
 element's tuned parameters (the slope of the cost smoothed over the
-neighbourhood, where contact makes it jagged); the step then records the
-lowest of its ``K`` evaluated settings, not the unevaluated iterate.
+neighbourhood, where contact makes it jagged; a perturbation whose gradient is
+not finite is left out of the mean); the step then records the lowest of its
+``K`` evaluated settings, not the unevaluated iterate.
 
 Each element's gradient is clipped to norm ``clip_norm`` on its own, so one
 element's large gradient does not shrink another's step. The cost of every
@@ -65,8 +66,9 @@ class TuneResult(NamedTuple):
     history: dict
     """name -> (steps, B): ``total``, every term of :data:`mjx_hand.TERMS`,
     ``grad_norm`` (before clipping), ``feasible`` and ``diverged``, at each
-    step's iterate (before its update; with ``perturbations``, at the lowest of the
-    step's evaluated settings around it)."""
+    step's iterate (before its update; with ``perturbations``, every column but
+    ``grad_norm``, the averaged gradient's, at the lowest of the step's evaluated
+    settings around it)."""
     steps: int
     """Steps run (including those before a resume)."""
     stopped_early: bool
@@ -372,31 +374,50 @@ def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimize
     def decode(params, fixed):
         return _decode(params, fixed, flags, point_range)
 
-    def loss(params, fixed, noise):
-        if not K:
-            evaluation = objective.evaluate(*decode(params, fixed))
-            return jnp.sum(evaluation.cost.total), (evaluation, params)
+    def loss(params, fixed):
+        evaluation = objective.evaluate(*decode(params, fixed))
+        return jnp.sum(evaluation.cost.total), evaluation
 
-        # K perturbed copies of the batch, k-major: element k * B + b is b's k-th.
+    def gradients(params, fixed, noise):
+        """(grads, evaluation, evaluated params): with perturbations, each element's mean
+        of its finite perturbation gradients, and its lowest evaluated setting."""
+        if not K:
+            grads, evaluation = jax.grad(loss, has_aux=True)(params, fixed)
+            return grads, evaluation, params
+
+        # Element-major copies (b * K + k): a batch split over devices keeps its own rows.
         def tile(x, offset=0.0):
-            tiled = jnp.broadcast_to(x[None] + offset, (K, *x.shape))
-            return tiled.reshape(K * x.shape[0], *x.shape[1:])
+            tiled = jnp.broadcast_to(x[:, None], (x.shape[0], K, *x.shape[1:])) + offset
+            return tiled.reshape(x.shape[0] * K, *x.shape[1:])
 
         perturbed = {k: tile(v, sigma * noise[k] if k in noise else 0.0) for k, v in params.items()}
-        evaluation = objective.evaluate(*decode(perturbed, jax.tree.map(tile, fixed)))
-        total = evaluation.cost.total.reshape(K, -1)  # (K, B)
-        lowest = jnp.argmin(jnp.where(jnp.isfinite(total), total, jnp.inf), axis=0)
+        rows, evaluation = jax.grad(loss, has_aux=True)(perturbed, jax.tree.map(tile, fixed))
+        rows = {k: g.reshape(-1, K, *g.shape[1:]) for k, g in rows.items() if k in noise}
+        ok = True  # (B, K): the perturbations whose gradient is finite, in every parameter
+        for g in rows.values():
+            ok = ok & jnp.all(jnp.isfinite(g).reshape(*g.shape[:2], -1), axis=-1)
+        count = jnp.maximum(jnp.sum(ok, axis=1), 1)
 
-        def pick(x):  # (K * B, ...) -> (B, ...): each element's lowest evaluated setting
-            x = x.reshape(K, -1, *x.shape[1:])
-            return x[lowest, jnp.arange(x.shape[1])]
+        def mean(g):
+            mask = ok.reshape(ok.shape + (1,) * (g.ndim - 2))
+            return jnp.sum(jnp.where(mask, g, 0.0), axis=1) / count.reshape(
+                (-1,) + (1,) * (g.ndim - 2)
+            )
 
-        chosen = jax.tree.map(pick, (evaluation, jax.lax.stop_gradient(perturbed)))
-        return jnp.sum(total) / K, chosen
+        total = evaluation.cost.total.reshape(-1, K)  # (B, K)
+        lowest = jnp.argmin(jnp.where(jnp.isfinite(total), total, jnp.inf), axis=1)
+
+        def pick(x):  # (B * K, ...) -> (B, ...): each element's lowest evaluated setting
+            x = x.reshape(-1, K, *x.shape[1:])
+            index = lowest.reshape((-1, 1) + (1,) * (x.ndim - 2))
+            return jnp.take_along_axis(x, index, axis=1)[:, 0]
+
+        chosen = jax.tree.map(pick, (evaluation, perturbed))
+        return {k: mean(g) for k, g in rows.items()}, *chosen
 
     @jax.jit
     def step(params, opt_state, fixed, noise):
-        grads, (evaluation, evaluated) = jax.grad(loss, has_aux=True)(params, fixed, noise)
+        grads, evaluation, evaluated = gradients(params, fixed, noise)
         grads = {k: v for k, v in grads.items() if k in active}
         norm = element_norms(grads)  # before clipping (the chain's first transformation)
         trainable = {k: params[k] for k in active}
@@ -424,7 +445,7 @@ def check_perturbations(perturbations, sigma) -> tuple[int, float]:
 
 
 def perturbation_noise(params, active, K, seed, k) -> dict:
-    """Step ``k``'s ``(K, B, ...)`` antithetic noise for each tuned parameter (empty if
+    """Step ``k``'s ``(B, K, ...)`` antithetic noise for each tuned parameter (empty if
     ``K`` is 0); drawn from ``seed`` and ``k`` alone, so a resumed run draws the same."""
     if not K:
         return {}
@@ -432,7 +453,7 @@ def perturbation_noise(params, active, K, seed, k) -> dict:
     noise = {}
     for name in active:
         half = rng.standard_normal((K // 2, *np.shape(params[name]))).astype(np.float32)
-        noise[name] = np.concatenate([half, -half])
+        noise[name] = np.swapaxes(np.concatenate([half, -half]), 0, 1)
     return noise
 
 

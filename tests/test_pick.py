@@ -21,6 +21,7 @@ from mjx_hand import cost as cost_module
 from mjx_hand import search
 from mjx_hand.objects import batched_model, object_geom, object_models, sample_objects
 from mjx_hand.rollout import Rollout
+from mjx_hand.tune import perturbation_noise
 from tests import reference
 from tests.conftest import x64_enabled
 
@@ -543,6 +544,12 @@ def test_perturbations_smooth_a_ripple_that_traps_the_plain_gradient():
     assert np.all(smoothed.best[:, -1] < -0.014)
     recomputed = np.asarray(loss(*space.decode(jnp.asarray(smoothed.best_u, jnp.float32))))
     np.testing.assert_allclose(recomputed, smoothed.best[:, -1], rtol=1e-5, atol=1e-7)
+    # Step 0 records the lowest of its 8 evaluated settings: rebuilt from the same noise.
+    z0 = np.log(starts) - np.log1p(-starts)
+    noise = perturbation_noise({"z": z0}, ["z"], 8, 3, 0)["z"]  # (S, K, D)
+    around = 1 / (1 + np.exp(-(z0[:, None] + 0.6 * noise)))
+    values = np.asarray(loss(*space.decode(jnp.asarray(around.reshape(-1, 5), jnp.float32))))
+    np.testing.assert_allclose(smoothed.best[:, 0], values.reshape(2, 8).min(1), rtol=1e-5)
     np.testing.assert_array_equal(run(seed=3).best, smoothed.best)
     assert not np.array_equal(run(seed=4).best, smoothed.best)
     with pytest.raises(ValueError, match=r"perturbations = 3 must be even"):

@@ -314,9 +314,11 @@ class PlanCost:
 rng = np.random.default_rng(0)
 start = (rng.uniform(0.8, 1.0, (8, 2)).astype(np.float32), np.full((8, 3, 3), 20.0, np.float32))
 runs = {}
-for name, devices in (("one", jax.devices()[:1]), ("four", jax.devices())):
+for name, devices, K in (("one", jax.devices()[:1], 0), ("four", jax.devices(), 0),
+                         ("one_perturbed", jax.devices()[:1], 4),
+                         ("four_perturbed", jax.devices(), 4)):
     tuned = tune(PlanCost(), *start, steps=5, optimizer=optax.adam(0.05), devices=devices,
-                 init_noise=0.2, progress=False)
+                 init_noise=0.2, perturbations=K, sigma=0.3, progress=False)
     runs[name] = tuned.history["total"].tolist()
 print(json.dumps({"sweep": swept.total.tolist(), "tune": runs}))
 """
@@ -324,7 +326,8 @@ print(json.dumps({"sweep": swept.total.tolist(), "tune": runs}))
 
 def test_sharded_over_devices_matches_one_device(swept):
     """A rollout sweep over 4 (forced host) devices against the fixture's one device, and
-    tuning (of a plan-only objective, to keep the test fast) over 4 devices against one."""
+    tuning (of a plan-only objective, to keep the test fast) over 4 devices against one,
+    plain and with perturbations (their copies of the batch split over the devices too)."""
     # Added to the session's flags (conftest.py): other XLA settings give other rounding.
     flags = os.environ.get("XLA_FLAGS", "")
     env = dict(os.environ, XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count=4")
@@ -336,6 +339,9 @@ def test_sharded_over_devices_matches_one_device(swept):
     out = json.loads(result.stdout.strip().splitlines()[-1])
     # 4 devices against 1 at XLA -O0 (the suite's setting): 1.04e-6 relative measured.
     np.testing.assert_allclose(out["sweep"], swept[0].total, rtol=1e-5)
-    one, four = np.array(out["tune"]["one"]), np.array(out["tune"]["four"])
-    assert one.shape == (5, 8) and np.all(one[-1] < one[0])  # it tuned
-    np.testing.assert_allclose(four, one, rtol=1e-6)
+    for suffix in ("", "_perturbed"):  # plain, and gradients averaged over 4 perturbations
+        one = np.array(out["tune"]["one" + suffix])
+        four = np.array(out["tune"]["four" + suffix])
+        assert one.shape == (5, 8) and np.all(one[-1] < one[0])  # it tuned
+        np.testing.assert_allclose(four, one, rtol=1e-6)
+    assert not np.allclose(out["tune"]["one"], out["tune"]["one_perturbed"])

@@ -135,3 +135,48 @@ def test_perturbations_average_the_gradient_over_a_ripple(tmp_path):
         tune(objective, START_DURATIONS, START_ACCELS, perturbations=3, **options)
     with pytest.raises(ValueError, match=r"sigma = -1.0 must be > 0"):
         tune(objective, START_DURATIONS, START_ACCELS, perturbations=2, sigma=-1.0, **options)
+
+
+class CliffCost(PlanCost):
+    """PlanCost whose gradient is NaN (a finite value, ``0 * sqrt`` of a negative number)
+    wherever the total duration is below ``edge``: the trap of ``jnp.where`` over sqrt."""
+
+    edge = 1.6
+
+    def evaluate(self, durations, accels, points):
+        import jax.numpy as jnp
+
+        evaluation = super().evaluate(durations, accels, points)
+        excess = jnp.sum(durations, axis=-1) - self.edge
+        trap = 0.0 * jnp.where(excess > 0, jnp.sqrt(excess), 0.0)
+        return evaluation._replace(
+            cost=evaluation.cost._replace(total=evaluation.cost.total + trap)
+        )
+
+    def fingerprint(self):
+        return {**super().fingerprint(), "cliff": self.edge}
+
+
+def test_perturbations_leave_out_a_non_finite_gradient():
+    """A perturbation that lands where the cost's gradient is NaN is left out of its
+    element's mean: the parameters stay finite and the durations still fall."""
+    import jax
+    import jax.numpy as jnp
+
+    objective = CliffCost(effort=0.0)
+    points = np.broadcast_to(objective.points, START_ACCELS.shape)
+
+    def total(durations):
+        return jnp.sum(objective.evaluate(durations, START_ACCELS, points).cost.total)
+
+    below = START_DURATIONS * 0.7  # total durations 1.33 and 1.05, below the edge
+    assert not np.all(np.isfinite(np.asarray(jax.grad(total)(below))))  # the trap is there
+    start = np.array([[0.9, 1.0], [0.9, 0.95]], np.float32)  # 1.9 and 1.85, above it
+    result = tune(
+        objective, start, START_ACCELS, steps=30, optimizer=optax.adam(0.05),
+        perturbations=4, sigma=1.0, **QUIET,
+    )  # fmt: skip
+    for name in ("accel", "duration"):
+        assert np.all(np.isfinite(result.params[name])), name
+    assert np.all(np.isfinite(result.history["grad_norm"]))
+    assert np.all(result.durations.sum(-1) < start.sum(-1) - 0.1)
