@@ -2,8 +2,8 @@
 
 With jax/jaxlib 0.10 the first run of a jitted MJX rollout at batch >= 128
 deadlocks on a 2-core CPU: no result, no CPU used (the project's GPU notes,
-outside this repository; seen with MuJoCo/MJX 3.17 and 4.1). The cause, from the hung process's thread stacks
-(gdb, 2026-12-16): MJX's Newton solver factors one matrix per batch element
+outside this repository; seen with MuJoCo/MJX 3.17 and 4.1). The cause, from
+the hung process's thread stacks (gdb, 2026-12-16): MJX's Newton solver factors one matrix per batch element
 (``cho_factor`` under ``vmap``: LAPACK ``spotrf`` through jaxlib's FFI). In
 0.10 that kernel splits the batch over XLA's intra-op thread pool
 (``jax::ParallelBatchMap``) and blocks its calling thread in a

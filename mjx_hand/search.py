@@ -35,7 +35,12 @@ import optax
 import lspb_jax
 from lspb_jax import _validate
 from mjx_hand import _checks
-from mjx_hand.tune import check_perturbations, clip_per_element, perturbation_noise
+from mjx_hand.tune import (
+    check_perturbations,
+    clip_per_element,
+    finite_mean,
+    perturbation_noise,
+)
 
 _MARGIN = 0.05  # accels_from_params' default margin: factor = 1 + margin + softplus(theta)
 
@@ -334,12 +339,8 @@ def gradient_descent(
         # Element-major (s * K + k), so a batch split over devices keeps each element's own.
         perturbed = (z[:, None] + sigma * noise).reshape(S * K, D)
         (_, values), rows = jax.value_and_grad(total, has_aux=True)(perturbed, factor)
-        rows = rows.reshape(S, K, D)
-        ok = jnp.all(jnp.isfinite(rows), axis=-1, keepdims=True)  # (S, K, 1)
-        count = jnp.maximum(jnp.sum(ok, axis=1), 1)
-        grad = jnp.sum(jnp.where(ok, rows, 0.0), axis=1) / count
-        zeroed = jnp.sum(~jnp.isfinite(rows), axis=(1, 2))
-        return values.reshape(S, K), grad, zeroed
+        zeroed = jnp.sum(~jnp.isfinite(rows.reshape(S, K * D)), axis=1)
+        return values.reshape(S, K), finite_mean({"z": rows}, K)["z"], zeroed
 
     def update(grad, state, z, values, factor):
         if method == "adam":

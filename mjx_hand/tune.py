@@ -392,18 +392,7 @@ def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimize
 
         perturbed = {k: tile(v, sigma * noise[k] if k in noise else 0.0) for k, v in params.items()}
         rows, evaluation = jax.grad(loss, has_aux=True)(perturbed, jax.tree.map(tile, fixed))
-        rows = {k: g.reshape(-1, K, *g.shape[1:]) for k, g in rows.items() if k in noise}
-        ok = True  # (B, K): the perturbations whose gradient is finite, in every parameter
-        for g in rows.values():
-            ok = ok & jnp.all(jnp.isfinite(g).reshape(*g.shape[:2], -1), axis=-1)
-        count = jnp.maximum(jnp.sum(ok, axis=1), 1)
-
-        def mean(g):
-            mask = ok.reshape(ok.shape + (1,) * (g.ndim - 2))
-            return jnp.sum(jnp.where(mask, g, 0.0), axis=1) / count.reshape(
-                (-1,) + (1,) * (g.ndim - 2)
-            )
-
+        grads = finite_mean({k: g for k, g in rows.items() if k in noise}, K)
         total = evaluation.cost.total.reshape(-1, K)  # (B, K)
         lowest = jnp.argmin(jnp.where(jnp.isfinite(total), total, jnp.inf), axis=1)
 
@@ -413,7 +402,7 @@ def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimize
             return jnp.take_along_axis(x, index, axis=1)[:, 0]
 
         chosen = jax.tree.map(pick, (evaluation, perturbed))
-        return {k: mean(g) for k, g in rows.items()}, *chosen
+        return grads, *chosen
 
     @jax.jit
     def step(params, opt_state, fixed, noise):
@@ -431,6 +420,23 @@ def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimize
 
     cache[key] = (step, jax.jit(decode))
     return cache[key]
+
+
+def finite_mean(rows: dict, K: int) -> dict:
+    """Each element's mean over its ``K`` perturbations (rows ``b * K + k`` of every leaf)
+    of the gradients that are finite in every leaf; 0 where none is."""
+    rows = {k: g.reshape(-1, K, *g.shape[1:]) for k, g in rows.items()}
+    ok = True  # (B, K): the perturbations whose gradient is finite, in every parameter
+    for g in rows.values():
+        ok = ok & jnp.all(jnp.isfinite(g).reshape(*g.shape[:2], -1), axis=-1)
+    count = jnp.maximum(jnp.sum(ok, axis=1), 1)
+
+    def mean(g):
+        shape = (1,) * (g.ndim - 2)
+        total = jnp.sum(jnp.where(ok.reshape(ok.shape + shape), g, 0.0), axis=1)
+        return total / count.reshape((-1, *shape))
+
+    return {k: mean(g) for k, g in rows.items()}
 
 
 def check_perturbations(perturbations, sigma) -> tuple[int, float]:
