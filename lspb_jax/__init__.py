@@ -8,6 +8,7 @@ works under ``jax.jit``, ``jax.vmap`` and ``jax.grad``.
 """
 
 from lspb_jax import realtime, reparam
+from lspb_jax._diagnose import InfeasiblePlanError
 from lspb_jax.evaluate import evaluate
 from lspb_jax.exact import exact_via_points
 from lspb_jax.io import load_plan, save_plan
@@ -28,6 +29,7 @@ from lspb_jax.segment import blend_time, lspb, min_accel
 from lspb_jax.via import Plan, plan, plan_checked
 
 __all__ = [
+    "InfeasiblePlanError",
     "Plan",
     "RealtimeState",
     "Sample",

@@ -2,17 +2,41 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from lspb_jax import _numerics, _validate
 
 
-def raise_if_infeasible(result, accels, originals, context: str = "") -> None:
-    """Eager path: explain the first infeasible joint, with its index and bound."""
+class InfeasiblePlanError(ValueError):
+    """Valid inputs whose plan is infeasible: an acceleration below its bound, or
+    blends that overlap. The message names the element and the bound."""
+
+
+def raise_if_infeasible(
+    result,
+    accels,
+    originals,
+    context: str = "",
+    accel_element: Callable[[tuple], str] | None = None,
+) -> None:
+    """Eager path: explain the first infeasible joint, with its index and bound.
+
+    ``accel_element`` names the argument behind ``accels[(..., point, joint)]`` (an
+    index of the broadcast accelerations); by default ``accels[...]`` at that index,
+    marked as a broadcast index where the accelerations were broadcast.
+    """
     feasible = np.asarray(result.feasible)
     if feasible.all():
         return
-    note = "" if originals["accels"] == accels.shape else " (index after broadcasting)"
+    if accel_element is None:
+        note = "" if originals["accels"] == accels.shape else " (index after broadcasting)"
+
+        def accel_element(where):
+            return _validate.element("accels", where)
+    else:
+        note = ""
     points = np.asarray(result.points, dtype=np.float64)
     durations = np.asarray(result.durations, dtype=np.float64)
     accels = np.asarray(accels, dtype=np.float64)
@@ -34,19 +58,21 @@ def raise_if_infeasible(result, accels, originals, context: str = "") -> None:
         b, j = index[:-1], index[-1]
         where = (*b, point, j)
         return (
-            f"{_validate.element('accels', where)} = {accels[where]:.6g} is below the minimum "
+            f"{accel_element(where)} = {accels[where]:.6g} is below the minimum "
             f"{minimum[(*b, j)]:.6g} for segment {segment}->{segment + 1} of joint {j}{how}{note}"
             f"{count}"
         )
 
     if n == 2 and moving:
         index = _validate.first_index(~feasible)
-        raise ValueError(
+        *b, j = index
+        start, end = (*b, 0, j), (*b, 1, j)
+        raise InfeasiblePlanError(
             f"no single segment from initial_velocity[{_validate.format_index(index)}] = "
-            f"{v0[index]:.6g} reaches points[{_validate.format_index((*index[:-1], 1, index[-1]))}] "
-            f"in durations[{_validate.format_index((*index[:-1], 0))}] = {td[(*index[:-1], 0, 0)]:.6g} s "
-            f"with accels {accels[(*index[:-1], 0, index[-1])]:.6g} and "
-            f"{accels[(*index[:-1], 1, index[-1])]:.6g}: raise the accelerations or the duration{count}"
+            f"{v0[index]:.6g} reaches points[{_validate.format_index(end)}] "
+            f"in durations[{_validate.format_index((*b, 0))}] = {td[(*b, 0, 0)]:.6g} s "
+            f"with {accel_element(start)} = {accels[start]:.6g} and {accel_element(end)} = "
+            f"{accels[end]:.6g}: raise the accelerations or the duration{note}{count}"
         )
     if n == 2:
         a0, a1 = accels[..., 0, :], accels[..., 1, :]
@@ -70,7 +96,7 @@ def raise_if_infeasible(result, accels, originals, context: str = "") -> None:
             ),
         )
         index = _validate.first_index(bad)
-        raise ValueError(below(0, minimum, 0, bad, str(how[index])))
+        raise InfeasiblePlanError(below(0, minimum, 0, bad, str(how[index])))
     for point, segment in ((0, 0), (n - 1, n - 2)):
         d2 = td[..., segment, :] ** 2
         minimum = 2.0 * distance[..., segment, :] / d2
@@ -78,11 +104,13 @@ def raise_if_infeasible(result, accels, originals, context: str = "") -> None:
             d2 - 2.0 * distance[..., segment, :] / accels[..., point, :] < -tolerance * d2
         ) & ~feasible
         if bad.any():
-            raise ValueError(below(point, minimum, segment, bad, " (2|dq|/td**2)"))
+            raise InfeasiblePlanError(below(point, minimum, segment, bad, " (2|dq|/td**2)"))
     bad = (linear_times < -tolerance * td) & ~feasible[..., None, :]
     index = _validate.first_index(bad)
     if index is None:  # invalid inputs are refused before planning; keep a safe message
-        raise ValueError(f"lspb_jax.plan: infeasible joint at {_validate.first_index(~feasible)}")
+        raise InfeasiblePlanError(
+            f"lspb_jax.plan: infeasible joint at {_validate.first_index(~feasible)}"
+        )
     *b, segment, j = index
     b = tuple(b)
     needed = td[(*b, segment, 0)] - linear_times[index]
@@ -105,10 +133,10 @@ def raise_if_infeasible(result, accels, originals, context: str = "") -> None:
             if room > 0:
                 where = (*b, point, j)
                 hints.append(
-                    f"{_validate.element('accels', where)} = {accels[where]:.6g} is below the minimum "
+                    f"{accel_element(where)} = {accels[where]:.6g} is below the minimum "
                     f"{dv / (2.0 * room):.6g} for segment {segment}->{segment + 1} of joint {j}"
                 )
     hint = (
         "; " + " or ".join(hints) if hints else "; lengthen the duration or raise the accelerations"
     )
-    raise ValueError(message + hint + note + count)
+    raise InfeasiblePlanError(message + hint + note + count)

@@ -29,7 +29,6 @@ shortened on its own without breaking a limit.
 
 from __future__ import annotations
 
-import re
 from typing import NamedTuple
 
 import jax
@@ -38,8 +37,9 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from lspb_jax import _numerics, _validate
+from lspb_jax._diagnose import InfeasiblePlanError
 from lspb_jax.types import Plan
-from lspb_jax.via import plan_arrays
+from lspb_jax.via import _plan, plan_arrays
 
 
 class Timing(NamedTuple):
@@ -257,10 +257,10 @@ def plan_with_limits(
 
     The returned plan's ``feasible`` includes the limits. Eagerly, a
     ``ValueError`` says which joint needs more than its limit (the durations
-    are too short for it); under jit the joint is flagged.
+    are too short for it; :class:`lspb_jax.InfeasiblePlanError` where the
+    blends at ``max_acceleration`` do not fit), and invalid inputs are refused
+    by name as in :func:`lspb_jax.plan`; under jit the joint is flagged.
     """
-    from lspb_jax.via import plan as make_plan
-
     points_array = jnp.asarray(points)
     amax = _limit(
         max_acceleration,
@@ -268,12 +268,22 @@ def plan_with_limits(
         _validate.float_dtype(points_array),
         points_array.shape[-1],
     )
-    try:
-        planned = make_plan(points, durations, amax[..., None, :], **options)  # blends at the limit
-    except ValueError as error:
-        message = _as_max_acceleration(str(error), np.shape(max_acceleration))
-        raise ValueError(
-            f"max_acceleration is too small for these durations (blends at the limit do not fit): {message}"
+    shape = np.shape(max_acceleration)
+
+    def accel_element(where) -> str:
+        # accels[(..., point, j)] is max_acceleration at (..., j), before broadcasting.
+        *batch, _, joint = where
+        index = (*batch, joint)[len(batch) + 1 - len(shape) :] if shape else ()
+        index = [0 if size == 1 else i for size, i in zip(shape, index, strict=True)]
+        return _validate.element("max_acceleration", index)
+
+    try:  # blends at the limit
+        planned = _plan(
+            points, durations, amax[..., None, :], accel_element=accel_element, **options
+        )
+    except InfeasiblePlanError as error:
+        raise InfeasiblePlanError(
+            f"max_acceleration is too small for these durations (blends at the limit do not fit): {error}"
         ) from None
     ok = within_limits(
         planned,
@@ -282,20 +292,6 @@ def plan_with_limits(
         position_range=position_range,
     )
     return planned._replace(feasible=ok)
-
-
-def _as_max_acceleration(message: str, shape: tuple) -> str:
-    """``plan``'s message about its ``accels`` (``max_acceleration`` broadcast to (..., n, J)),
-    with each ``accels[..., point, j]`` named as the element of ``max_acceleration`` it is."""
-
-    def element(match):
-        *batch, _, joint = (int(i) for i in match.group(1).split(","))
-        index = (*batch, joint)[len(batch) + 1 - len(shape) :] if shape else ()
-        index = [0 if size == 1 else i for size, i in zip(shape, index, strict=True)]
-        return _validate.element("max_acceleration", index)
-
-    message = re.sub(r"accels\[([0-9, ]+)\]", element, message)
-    return message.replace(" (index after broadcasting)", "")
 
 
 def _limit(value, name: str, dtype, joints: int, positive: bool = True) -> jax.Array:

@@ -91,12 +91,35 @@ def plan(
       ValueError: on shapes that do not fit (always), and in eager calls on
         non-finite values, non-positive durations or accelerations, and
         infeasible joints (an acceleration below its bound, overlapping
-        blends); the message names the argument, the index and the bound.
+        blends: :class:`lspb_jax.InfeasiblePlanError`, a ``ValueError``); the
+        message names the argument, the index and the bound.
         Under a JAX transformation nothing is raised: an infeasible joint is
         marked ``False`` in ``plan.feasible``, its outputs are finite (and
         meaningless), and other batch elements are unaffected. For errors from
         traced code use :func:`plan_checked`.
     """
+    return _plan(
+        points,
+        durations,
+        accels,
+        initial_velocity=initial_velocity,
+        exact=exact,
+        pass_fraction=pass_fraction,
+    )
+
+
+def _plan(
+    points,
+    durations,
+    accels,
+    *,
+    initial_velocity=None,
+    exact=None,
+    pass_fraction=0.25,
+    accel_element=None,
+) -> Plan:
+    """:func:`plan`; ``accel_element`` names the argument behind an infeasible
+    ``accels[(..., point, joint)]`` in eager errors (``_diagnose.raise_if_infeasible``)."""
     points, durations, accels, initial_velocity, originals = _prepare(
         points, durations, accels, initial_velocity
     )
@@ -110,7 +133,7 @@ def plan(
         context = "; indices count the pseudo via points that exact= inserted"
     result = plan_arrays(points, durations, accels, initial_velocity)
     if _validate.is_concrete(points, durations, accels, initial_velocity):
-        _diagnose.raise_if_infeasible(result, accels, originals, context)
+        _diagnose.raise_if_infeasible(result, accels, originals, context, accel_element)
     return result
 
 

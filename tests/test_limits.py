@@ -163,12 +163,31 @@ def test_fixed_durations_too_short_for_the_limits():
     with pytest.raises(ValueError, match=r"max_acceleration\[1, 0\] = 0.5 is below"):
         batched = np.stack([points, points])  # a batch of limits: max_acceleration (2, J)
         lspb_jax.plan_with_limits(batched, [0.8, 0.8], vmax, [[20.0, 20.0], [0.5, 20.0]])
+    with pytest.raises(lspb_jax.InfeasiblePlanError, match=r"with max_acceleration\[1\] = 0.5 and"):
+        # From a moving start, one segment: both blends are max_acceleration's joint 1.
+        lspb_jax.plan_with_limits(points[:2], [0.8], vmax, [20.0, 0.5], initial_velocity=[0.0, 0.9])
     ok = lspb_jax.plan_with_limits(points, [1.5, 1.5], vmax, amax)
     assert np.all(ok.feasible)
     flagged = jax.jit(lspb_jax.plan_with_limits)(
         points, np.array([0.8, 0.8], np.float32), vmax, amax
     )
     np.testing.assert_array_equal(flagged.feasible, [False, True])
+
+
+def test_bad_durations_are_not_blamed_on_max_acceleration():
+    # Invalid inputs are ValueErrors naming the argument; only an infeasible plan
+    # (InfeasiblePlanError) says that max_acceleration is too small.
+    points = np.array([[0.0, 0.0], [1.0, 0.2], [0.0, 0.4]], np.float32)
+    vmax, amax = np.array([1.0, 1.0], np.float32), np.array([20.0, 20.0], np.float32)
+    for durations, message in (
+        ([-0.5, 1.0], r"^durations\[0\] = -0.5 must be positive"),
+        ([1.0, np.nan], r"^durations\[1\] = nan is not finite"),
+    ):
+        with pytest.raises(ValueError, match=message) as caught:
+            lspb_jax.plan_with_limits(points, durations, vmax, amax)
+        assert not isinstance(caught.value, lspb_jax.InfeasiblePlanError)
+    with pytest.raises(lspb_jax.InfeasiblePlanError, match="max_acceleration is too small"):
+        lspb_jax.plan_with_limits(points, [0.8, 0.8], vmax, [0.5, 20.0])
 
 
 def test_position_range():
