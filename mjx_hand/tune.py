@@ -17,7 +17,9 @@ gradients at ``K`` antithetic perturbations ``params + sigma eps`` of each
 element's tuned parameters (the slope of the cost smoothed over the
 neighbourhood, where contact makes it jagged; a perturbation whose gradient is
 not finite is left out of the mean); the step then records the lowest of its
-``K`` evaluated settings, not the unevaluated iterate.
+``K`` evaluated settings, not the unevaluated iterate. Without perturbations an
+element whose gradient is not finite (in any parameter) steps with a zero
+gradient, so its parameters and optimizer state stay finite.
 
 Each element's gradient is clipped to norm ``clip_norm`` on its own, so one
 element's large gradient does not shrink another's step. The cost of every
@@ -381,9 +383,9 @@ def _functions(objective, flags, clip_norm, point_range, optimizer_key, optimize
     def gradients(params, fixed, noise):
         """(grads, evaluation, evaluated params): with perturbations, each element's mean
         of its finite perturbation gradients, and its lowest evaluated setting."""
-        if not K:
+        if not K:  # an element whose gradient is not finite gets a zero one (K = 1 below)
             grads, evaluation = jax.grad(loss, has_aux=True)(params, fixed)
-            return grads, evaluation, params
+            return finite_mean(grads, 1), evaluation, params
 
         # Element-major copies (b * K + k): a batch split over devices keeps its own rows.
         def tile(x, offset=0.0):

@@ -180,3 +180,24 @@ def test_perturbations_leave_out_a_non_finite_gradient():
         assert np.all(np.isfinite(result.params[name])), name
     assert np.all(np.isfinite(result.history["grad_norm"]))
     assert np.all(result.durations.sum(-1) < start.sum(-1) - 0.1)
+
+
+def test_a_non_finite_gradient_without_perturbations_is_zeroed():
+    """Without perturbations, an element whose gradient turns NaN (it reached the cliff)
+    steps with a zero gradient: its parameters stay finite, and the other element's
+    run is the same as alone."""
+    objective = CliffCost(effort=0.0)
+    start = np.array([[1.0, 1.0], [0.95, 0.75]], np.float32)  # 2.0 and 1.7: above the edge
+    result = tune(
+        objective, start, START_ACCELS, steps=40, optimizer=optax.adam(0.1), **QUIET
+    )  # fmt: skip
+    for name in ("accel", "duration"):
+        assert np.all(np.isfinite(result.params[name])), name
+    assert np.all(np.isfinite(result.history["total"]))
+    grad_norm = np.asarray(result.history["grad_norm"])  # (steps, B)
+    assert np.all(np.isfinite(grad_norm))
+    assert np.any(grad_norm[:, 1] == 0.0)  # element 1 crossed the edge: zeroed there
+    alone = tune(
+        objective, start[:1], START_ACCELS[:1], steps=40, optimizer=optax.adam(0.1), **QUIET
+    )  # fmt: skip
+    np.testing.assert_allclose(alone.durations, result.durations[:1], rtol=1e-6)
