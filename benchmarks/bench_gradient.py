@@ -22,7 +22,10 @@ limit) is compiled but not run; one that failed with too little memory at a
 shorter horizon is not compiled again. Errors from too little memory show as
 "out of memory".
 
-    python -m benchmarks.bench_gradient [--horizons 200,1000] [--batch 64] [--smoke]
+Rows are printed as they end (a run cut short keeps the finished ones).
+
+    python -m benchmarks.bench_gradient [--horizons 200,1000] [--batch 64]
+        [--paths remat,no-remat] [--smoke]
 """
 
 from __future__ import annotations
@@ -161,14 +164,24 @@ def main(argv=None):
     parser.add_argument(
         "--no-remat", default="all", help="horizons to run without remat: all|none|list"
     )
+    parser.add_argument(
+        "--paths",
+        default="remat,no-remat",
+        help="the gradients to measure beside the forward: remat, no-remat or both",
+    )
     parser.add_argument("--smoke", action="store_true", help="tiny sizes (CI)")
     args = parser.parse_args(argv)
+    paths = {p.strip().replace("-", " ") for p in args.paths.split(",") if p.strip()}
+    if not paths <= {"remat", "no remat"}:
+        parser.error(f"--paths {args.paths!r}: the paths are remat and no-remat")
     horizons = [int(h) for h in args.horizons.split(",")]
     batch = args.batch
     if args.smoke:
         horizons, batch = [50], 2
         args.no_remat = "none"
-    if args.no_remat == "all":
+    if "no remat" not in paths:
+        no_remat = []
+    elif args.no_remat == "all":
         no_remat = horizons
     elif args.no_remat == "none":
         no_remat = []
@@ -194,38 +207,8 @@ def main(argv=None):
         )
         feasible[steps] = int(jnp.sum(ok))
 
-    results = {}
-    # Remat first: the process peak (GPU) can only grow.
-    for steps in horizons:
-        durations, accels, points = inputs[steps]
-        total = total_cost(objectives[steps, True])
-        args_ = (accels, durations, points)
-        results[steps, "forward"] = measure(total, args_, limit, args.repeats, device)
-        results[steps, "remat"] = measure(
-            jax.value_and_grad(total), args_, limit, args.repeats, device
-        )
-    failed_at = None
-    for steps in horizons:
-        if steps not in no_remat:
-            continue
-        if failed_at is not None:
-            results[steps, "no remat"] = {
-                "status": f"not compiled: over the limit already at {failed_at} steps"
-            }
-            continue
-        durations, accels, points = inputs[steps]
-        result = measure(
-            jax.value_and_grad(total_cost(objectives[steps, False])),
-            (accels, durations, points),
-            limit,
-            args.repeats,
-            device,
-        )
-        results[steps, "no remat"] = result
-        if result["status"] != "ok" and result["status"] != "non-finite":
-            failed_at = steps
-
     today = datetime.date.today().isoformat()
+    # The header first and each row as it ends, so a run cut short keeps its finished rows.
     print(
         f"# gradient through rollouts: mjx_hand.Objective on the default grasp, B={batch}, "
         f"ctrl_dt {objectives[horizons[0], True].ctrl_dt} s, stride "
@@ -245,31 +228,59 @@ def main(argv=None):
         "| steps | path | compile [s] | run [s] | M physics steps/s | vs forward | "
         "predicted [GB] | process peak [GB] | status |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|", flush=True)
+    names = {
+        "forward": "forward (rollout + grasp_cost)",
+        "remat": "value_and_grad, remat on",
+        "no remat": "value_and_grad, remat off",
+    }
+    forward_s = {}
+
+    def row(steps, path, r):
+        run_s = r.get("run_s")
+        if path == "forward":
+            forward_s[steps] = run_s
+        base = forward_s.get(steps)
+        ratio = f"{run_s / base:.2f}" if run_s is not None and base else "-"
+        compile_s = "-" if r.get("compile_s") is None else f"{r['compile_s']:.1f}"
+        run = "-" if run_s is None else f"{run_s:.3f}"
+        rate = "-" if run_s is None else f"{batch * steps / run_s / 1e6:.4f}"
+        print(
+            f"| {steps} | {names[path]} | {compile_s} | {run} | {rate} | {ratio} | "
+            f"{gb(r.get('predicted'))} | {gb(r.get('peak'))} | {r['status']} |",
+            flush=True,
+        )
+
+    # Remat first: the process peak (GPU) can only grow.
     for steps in horizons:
-        forward = results[steps, "forward"]
-        for path in ("forward", "remat", "no remat"):
-            if (steps, path) not in results:
-                continue
-            r = results[steps, path]
-            name = {
-                "forward": "forward (rollout + grasp_cost)",
-                "remat": "value_and_grad, remat on",
-                "no remat": "value_and_grad, remat off",
-            }[path]
-            run_s = r.get("run_s")
-            ratio = (
-                f"{run_s / forward['run_s']:.2f}"
-                if run_s is not None and forward.get("run_s")
-                else "-"
+        args_ = (inputs[steps][1], inputs[steps][0], inputs[steps][2])  # accels, durations, points
+        total = total_cost(objectives[steps, True])
+        row(steps, "forward", measure(total, args_, limit, args.repeats, device))
+        if "remat" in paths:
+            r = measure(jax.value_and_grad(total), args_, limit, args.repeats, device)
+            row(steps, "remat", r)
+    failed_at = None
+    for steps in horizons:
+        if steps not in no_remat:
+            continue
+        if failed_at is not None:
+            row(
+                steps,
+                "no remat",
+                {"status": f"not compiled: over the limit already at {failed_at} steps"},
             )
-            compile_s = "-" if r.get("compile_s") is None else f"{r['compile_s']:.1f}"
-            run = "-" if run_s is None else f"{run_s:.3f}"
-            rate = "-" if run_s is None else f"{batch * steps / run_s / 1e6:.4f}"
-            print(
-                f"| {steps} | {name} | {compile_s} | {run} | {rate} | {ratio} | "
-                f"{gb(r.get('predicted'))} | {gb(r.get('peak'))} | {r['status']} |"
-            )
+            continue
+        args_ = (inputs[steps][1], inputs[steps][0], inputs[steps][2])
+        result = measure(
+            jax.value_and_grad(total_cost(objectives[steps, False])),
+            args_,
+            limit,
+            args.repeats,
+            device,
+        )
+        row(steps, "no remat", result)
+        if not result["status"].startswith("ok") and result["status"] != "non-finite":
+            failed_at = steps
 
 
 if __name__ == "__main__":

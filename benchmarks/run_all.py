@@ -53,8 +53,16 @@ GPU_PARTS = {
     "evaluate_kernel": ("gpu_evaluate", ["--sizes", "16384,65536"], []),
     "rollout_256_4096": ("bench_rollout", ["--batches", "256,4096", *ROLLOUT], ["mujoco"]),
     "rollout_16384": ("bench_rollout", ["--batches", "16384", *ROLLOUT], ["mujoco"]),
-    "gradient_200": ("bench_gradient", ["--batch", "4096", "--horizons", "200"], ["mujoco"]),
-    "gradient_1000": ("bench_gradient", ["--batch", "4096", "--horizons", "1000"], ["mujoco"]),
+    # The gradient parts: one gradient compile each (with the forward, for the ratio).
+    **{
+        f"gradient_{steps}{suffix}": (
+            "bench_gradient",
+            ["--batch", "4096", "--horizons", str(steps), "--paths", path],
+            ["mujoco"],
+        )
+        for steps in (200, 1000)
+        for suffix, path in (("", "remat"), ("_no_remat", "no-remat"))
+    },
     "backends": (
         "bench_backends",
         ["--batches", "256,1024,4096,16384", "--mjx-max-batch", "16384", "--repeats", "1"],
