@@ -34,7 +34,9 @@ from benchmarks.timing import best_time, compiled
 from lspb_jax.evaluate import select_chain as pure_jax_evaluate
 from lspb_jax.evaluate_kernel import evaluate_kernel
 
-VARIANTS = ((128, 4), (256, 4), (512, 4), (256, 8), (1024, 8))
+# (samples per program, warps): the default first; on an H200 the smaller blocks were faster
+# (BENCHMARKS.md section 9), so blocks below the default are tried too.
+VARIANTS = ((128, 4), (64, 2), (64, 4), (128, 2), (256, 4), (256, 8))
 
 
 def max_ulp(a: jax.Array, b: jax.Array) -> int:
