@@ -32,7 +32,6 @@ import argparse
 import json
 import os
 import platform
-import time
 
 import jax
 import mujoco
@@ -41,7 +40,7 @@ from mujoco import rollout as mj_rollout
 
 import lspb_jax
 import mjx_hand
-from benchmarks.timing import alternating, first_and_best
+from benchmarks.timing import alternating, first_and_best, timed
 from mjx_hand import control
 from mjx_hand.cpu_rollout import open_loop_inputs, threads
 from mjx_hand.objective import Objective
@@ -90,7 +89,11 @@ def main(argv=None):
                    help="alternating rounds of raw and backend calls per batch size")  # fmt: skip
     p.add_argument("--sweep", type=int, default=64, help="settings in the end-to-end sweep (k^2)")
     p.add_argument("--out", default=None)
+    p.add_argument("--smoke", action="store_true",
+                   help="tiny sizes: B=2, one round, no MJX row, a 4-setting sweep")  # fmt: skip
     args = p.parse_args(argv)
+    if args.smoke:
+        args.batches, args.mjx_max_batch, args.repeats, args.sweep = "2", 0, 1, 4
 
     hand = mjx_hand.Hand.load()
     task = mjx_hand.default_task(hand)
@@ -117,9 +120,7 @@ def main(argv=None):
             def backend_call(d=durations, a=accels):
                 return on["mujoco"](d, a).cost.total
 
-            start = time.perf_counter()
-            jax.block_until_ready(backend_call())  # its programs compile here
-            cpu_first = time.perf_counter() - start
+            cpu_first = timed(backend_call)[1]  # its programs compile here
             raw_call()  # the pool's threads and pages warm
             raws, cpus = alternating(raw_call, backend_call, args.repeats)
             raw, cpu = float(np.min(raws)), float(np.min(cpus))
@@ -155,10 +156,10 @@ def main(argv=None):
     for name in ("mujoco", "mjx"):
         jax.clear_caches()
         fresh = Objective.create(hand, task, lift_height=0.06, differentiable=False, backend=name)
-        start = time.perf_counter()
-        results[name] = sweep(fresh, axes, num=side**2, method="grid", durations=task.durations,
-                              accels=task.accels, chunk_size=side**2, progress=False)  # fmt: skip
-        seconds[name] = time.perf_counter() - start
+        results[name], seconds[name] = timed(
+            lambda fresh=fresh: sweep(fresh, axes, num=side**2, method="grid", durations=task.durations,
+                                      accels=task.accels, chunk_size=side**2, progress=False)
+        )  # fmt: skip
     relative = np.abs(results["mujoco"].total - results["mjx"].total) / np.abs(results["mjx"].total)
     info["sweep"] = {
         "settings": side**2,

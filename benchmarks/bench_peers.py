@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import time
 import warnings
 
 import jax
@@ -28,7 +27,7 @@ import numpy as np
 
 import lspb_jax
 from benchmarks import bench_evaluate, numpy_lspb
-from benchmarks.timing import best_time
+from benchmarks.timing import best_time, timed
 
 
 def best(fn, repeats=6):
@@ -41,13 +40,13 @@ def rtb_rate(points, durations, samples, count):
     import roboticstoolbox as rtb
 
     J = points.shape[-1]
-    start = time.perf_counter()
-    for b in range(count):
-        total = float(durations[b].sum())
-        dt = total / samples
-        rtb.mstraj(points[b, 1:], dt=dt, tacc=0.1, tsegment=list(durations[b]), q0=points[b, 0])
-    elapsed = time.perf_counter() - start
-    return count * samples * J / elapsed
+
+    def run():
+        for b in range(count):
+            dt = float(durations[b].sum()) / samples
+            rtb.mstraj(points[b, 1:], dt=dt, tacc=0.1, tsegment=list(durations[b]), q0=points[b, 0])
+
+    return count * samples * J / timed(run)[1]
 
 
 def ruckig_rates(points, vmax, amax, samples, count):
@@ -56,24 +55,29 @@ def ruckig_rates(points, vmax, amax, samples, count):
 
     J = points.shape[-1]
     otg = ruckig.Ruckig(J)
-    trajectories = []
-    start = time.perf_counter()
-    for b in range(count):
-        inp = ruckig.InputParameter(J)
-        inp.current_position = list(map(float, points[b, 0]))
-        inp.target_position = list(map(float, points[b, -1]))
-        inp.max_velocity = list(map(float, vmax))
-        inp.max_acceleration = list(map(float, amax))
-        inp.max_jerk = [1e4] * J
-        trajectory = ruckig.Trajectory(J)
-        otg.calculate(inp, trajectory)
-        trajectories.append(trajectory)
-    calculate = count / (time.perf_counter() - start)
-    start = time.perf_counter()
-    for trajectory in trajectories:
-        for t in np.linspace(0.0, trajectory.duration, samples):
-            trajectory.at_time(t)
-    sampling = count * samples * J / (time.perf_counter() - start)
+
+    def calculate_all():
+        trajectories = []
+        for b in range(count):
+            inp = ruckig.InputParameter(J)
+            inp.current_position = list(map(float, points[b, 0]))
+            inp.target_position = list(map(float, points[b, -1]))
+            inp.max_velocity = list(map(float, vmax))
+            inp.max_acceleration = list(map(float, amax))
+            inp.max_jerk = [1e4] * J
+            trajectory = ruckig.Trajectory(J)
+            otg.calculate(inp, trajectory)
+            trajectories.append(trajectory)
+        return trajectories
+
+    def sample_all(trajectories):
+        for trajectory in trajectories:
+            for t in np.linspace(0.0, trajectory.duration, samples):
+                trajectory.at_time(t)
+
+    trajectories, calculate_s = timed(calculate_all)
+    calculate = count / calculate_s
+    sampling = count * samples * J / timed(lambda: sample_all(trajectories))[1]
     return sampling, calculate
 
 

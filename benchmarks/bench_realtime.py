@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import jax
 import numpy as np
 
 import lspb_jax
 from benchmarks import bench_evaluate
+from benchmarks.timing import timed
 
 
 def main(argv=None):
@@ -35,10 +35,9 @@ def main(argv=None):
     latencies = np.empty(ticks)
     state = lspb_jax.realtime_init(planned)
     for k in range(ticks):
-        start = time.perf_counter()
-        sample, state = lspb_jax.realtime_step(planned, state, k * dt)
-        jax.block_until_ready(sample)
-        latencies[k] = time.perf_counter() - start
+        (sample, state), latencies[k] = timed(
+            lambda k=k, state=state: lspb_jax.realtime_step(planned, state, k * dt)
+        )
     # The dependency-free generator (lspb_runtime), ticking at 1 kHz over the same plan.
     import tempfile
 
@@ -50,13 +49,9 @@ def main(argv=None):
         generator = lspb_runtime.Generator(lspb_runtime.load(path))
     runtime = np.empty(ticks)
     for k in range(ticks):
-        start = time.perf_counter()
-        generator.step(k * 1e-3)
-        runtime[k] = time.perf_counter() - start
+        runtime[k] = timed(lambda k=k: generator.step(k * 1e-3))[1]
     jax.block_until_ready(lspb_jax.realtime_stream(planned, dt, ticks))
-    start = time.perf_counter()
-    jax.block_until_ready(lspb_jax.realtime_stream(planned, dt, ticks))
-    scan_s = time.perf_counter() - start
+    scan_s = timed(lambda: lspb_jax.realtime_stream(planned, dt, ticks))[1]
     print(
         f"# real-time step, one 12-joint hand, n=5, {ticks} ticks, jax {jax.__version__} on "
         f"{jax.devices()[0].platform}, {os.cpu_count()} cores"

@@ -33,18 +33,17 @@ from __future__ import annotations
 
 import argparse
 import re
-import time
 
 import jax
 import jax.numpy as jnp
 
 import lspb_jax
 from benchmarks import bench_evaluate
-from benchmarks.timing import best_time
+from benchmarks.timing import best_time, timed
 from lspb_jax.sample import Sample
 
 
-def timed(fn, *args, repeats=10):
+def best_of(fn, *args, repeats=10):
     return best_time(lambda: fn(*args), repeats)
 
 
@@ -199,12 +198,15 @@ def main(argv=None):
     parser.add_argument(
         "--copy-gib", type=float, default=None, help="copy size [GiB] (2 on GPU, 0.25 on CPU)"
     )
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes (runs on CPU too)")
     args = parser.parse_args(argv)
+    if args.smoke:
+        args.sizes, args.samples, args.repeats, args.copy_gib = "2", 100, 1, 1 / 64
     device = jax.devices()[0]
     copy_gib = args.copy_gib or (0.25 if device.platform == "cpu" else 2.0)
     print(f"# {device.device_kind} ({device.platform}), jax {jax.__version__}")
     x = jnp.ones((int(copy_gib * 2**28),), jnp.float32)
-    copy_s = timed(jax.jit(lambda x: x * 1.0001), x, repeats=args.repeats)
+    copy_s = best_of(jax.jit(lambda x: x * 1.0001), x, repeats=args.repeats)
     copy_bw = 2 * x.nbytes / copy_s
     del x
     print(f"# device copy x*1.0001 over {copy_gib:g} GiB: {copy_bw / 1e9:.0f} GB/s (read + write)")
@@ -226,10 +228,10 @@ def main(argv=None):
         reference = None
         for name in names:
             try:
-                start = time.perf_counter()
-                compiled = VARIANTS[name].lower(planned, t).compile()
-                compile_s = time.perf_counter() - start
-                run_s = timed(compiled, planned, t, repeats=args.repeats)
+                compiled, compile_s = timed(
+                    lambda f=VARIANTS[name], p=planned, t=t: f.lower(p, t).compile()
+                )
+                run_s = best_of(compiled, planned, t, repeats=args.repeats)
                 launched, writers = kernels(compiled, (B, T, J))
                 out = compiled(planned, t)
                 if reference is None:

@@ -1,6 +1,6 @@
 """An independent float64 NumPy reference for LSPB planning and sampling.
 
-Written from ERRATA.md's equations literally, one joint at a time, in Craig's
+Written from docs/ERRATA.md's equations literally, one joint at a time, in Craig's
 signed form (a_1 = SGN(q_2 - q_1)|a_1|, a_n = SGN(q_(n-1) - q_n)|a_n|,
 t_1 = td - sqrt(td^2 - 2 dq / a_1), ...), without the library's rationalized
 roots or anchors. Segment start positions and velocities are *integrated*

@@ -2,8 +2,8 @@
 
 Writes each part's table to ``<out>/<name>.md`` as soon as the part ends,
 and all of them so far (with the date, host, git commit and the command
-lines) to ``<out>/ALL.md`` after each part; after a CPU run also the
-throughput plot (``plot_throughput.py`` over bench_rollout and
+lines) to ``<out>/ALL.md`` after each part; at the end the throughput plot
+(``plot_throughput.py`` over the parts that ran bench_rollout or
 gpu_evaluate) to ``<out>/throughput.png``. A part that fails, times out or
 lacks a dependency gets its error in its section; the others still run.
 ``<out>`` defaults to ``$OUT`` when that is set, else ``results/benchmarks``.
@@ -14,7 +14,8 @@ keeping what it printed): the evaluate kernel against a fill and the pure-JAX
 path; rollouts at B = 256, 4096 and 16384 (raw MJX, ``mjx_hand.rollout`` and
 CPU ``mujoco.rollout`` on all the host's cores, in the same process); the
 gradient of ``mjx_hand.Objective`` at B = 4096 over 200 and over 1000 steps,
-remat on and off. ``gpu_evaluate`` runs in CPU mode only when JAX sees an
+remat on and off (one gradient per part, each with the forward for its
+ratio); the two backends at B = 256-16384 (``bench_backends``). ``gpu_evaluate`` runs in CPU mode only when JAX sees an
 accelerator (checked in a subprocess, so this process never holds the GPU).
 
     python -m benchmarks.run_all --smoke --out results/smoke
@@ -195,10 +196,10 @@ def main(argv=None):
             f.write(text + "\n")
         sections.append(f"## {name}\n\n`{shown}`\n\n{text}\n")
         write_all()
-    plot_files = [
+    plot_files = [  # the parts that ran a throughput script (CPU or GPU sizes)
         os.path.join(args.out, f"{n}.md")
-        for n in THROUGHPUT
-        if n in names and os.path.exists(os.path.join(args.out, f"{n}.md"))
+        for n in names
+        if parts[n][0] in THROUGHPUT and os.path.exists(os.path.join(args.out, f"{n}.md"))
     ]
     plot_note = ""
     if plot_files:

@@ -13,7 +13,7 @@ Indices in this package, its docstrings and its error messages are 0-based:
 "segment 1->2" joins ``points[..., 1, :]`` and ``points[..., 2, :]``.
 
 The method (Craig, *Introduction to Robotics*, ch. 7, eqs. 7.24-7.32, with the
-seed document's table corrected as in ERRATA.md). Given via points ``q_k``,
+seed document's table corrected as in docs/ERRATA.md). Given via points ``q_k``,
 durations ``td_k`` between neighbours (shared by all joints, so every joint
 reaches each via region together) and blend acceleration magnitudes ``|a_k|``:
 
@@ -318,7 +318,7 @@ def _single_segment_moving(displacement, duration, accels, v0, tolerance):
 
 
 def _via_segments(displacement, durations, accels, v0, tolerance):
-    """n >= 3: Craig's first, interior and last segments (ERRATA.md).
+    """n >= 3: Craig's first, interior and last segments (docs/ERRATA.md).
 
     From an initial velocity v0 the first blend takes v0 to v_01; coasting at
     v0 covers v0 td_0, so the first-segment formulas apply to the remaining
