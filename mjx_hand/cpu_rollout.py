@@ -366,8 +366,7 @@ def _initial_states(hand: Hand, m: mujoco.MjModel, first_points, base) -> np.nda
     # hand.full_qpos in NumPy (no JAX dispatch here): coupled joints follow their drivers.
     full = np.broadcast_to(base, (len(first_points), base.shape[-1])).copy()  # (B, nq)
     full[:, hand.qpos_ids] = first_points
-    for target, source, gain in hand.coupled:
-        full[:, target] = gain * full[:, source]
+    hand.follow_couplings(full)
     d = mujoco.MjData(m)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     template = np.zeros(mujoco.mj_stateSize(m, spec))

@@ -295,8 +295,7 @@ def _solve_mujoco(hand, targets, frame, q_init, iterations, damping, qpos) -> IK
     def positions(q):
         d.qpos[:] = base
         d.qpos[hand.qpos_ids] = q
-        for target, source, gain in hand.coupled:
-            d.qpos[target] = gain * d.qpos[source]
+        hand.follow_couplings(d.qpos)
         mujoco.mj_kinematics(m, d)
         return d.site_xpos[sites].copy()
 

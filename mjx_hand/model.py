@@ -16,9 +16,10 @@ What the loader understands (see the README's "Your own hand"):
   with or without ``kv``, and ``general`` ones with ``gaintype="fixed"``,
   ``biastype="affine"``, ``biasprm = [0, -kp, -kv]`` (``gainprm[0] = kp``),
   gear 1, no activation dynamics. Any other kind is refused, by name.
-- coupled joints: a joint equality ``joint1 = c1 * joint2`` or a fixed tendon
-  of two joints held at zero length by a tendon equality; the follower has no
-  actuator of its own.
+- coupled joints: an active linear joint equality (``polycoef = c0 c1 0 0 0``)
+  or a fixed tendon of two joints held at a length by a tendon equality,
+  between a planned joint and a joint without an actuator (the follower);
+  see ``_couplings``.
 - the base: fixed (a root body without joints), floating (a free joint), or a
   mocap body (then the palm can be lifted; :func:`mjx_hand.scene` adds one).
 """
@@ -85,12 +86,16 @@ class Hand:
     palm_mocap_id: int | None
     """Mocap index of the palm, if it is a mocap body (then it can be lifted)."""
     coupled: tuple[tuple[int, int, float], ...]
-    """(qpos address, qpos address driving it, gain) of joints coupled to others."""
+    """(qpos address, qpos address driving it, gain) of joints coupled to others: the
+    follower is ``offset + gain * driver`` (``coupling_offsets``)."""
     tendon: bool
     """True for the tendon-driven variant."""
     spec: mujoco.MjSpec | None = None
     """The spec ``mj_model`` was compiled from (None when made with :meth:`from_model`);
     :func:`mjx_hand.cpu_rollout` adds its recording sensors to a copy."""
+    coupling_offsets: tuple[float, ...] = ()
+    """The offset of each of ``coupled`` [rad or m] (zeros where empty): the equality's
+    constant term and the joints' reference positions (``qpos0``)."""
 
     @property
     def num_joints(self) -> int:
@@ -119,9 +124,19 @@ class Hand:
         q = jnp.asarray(q)
         qpos = jnp.broadcast_to(qpos, (*q.shape[:-1], qpos.shape[-1]))
         qpos = qpos.at[..., self.qpos_ids].set(q)
-        for target, source, gain in self.coupled:
-            qpos = qpos.at[..., target].set(gain * qpos[..., source])
+        for (target, source, gain), offset in self._couplings():
+            qpos = qpos.at[..., target].set(offset + gain * qpos[..., source])
         return qpos
+
+    def follow_couplings(self, qpos: np.ndarray) -> np.ndarray:
+        """NumPy, in place: set the coupled joints of ``qpos (..., nq)`` from their drivers."""
+        for (target, source, gain), offset in self._couplings():
+            qpos[..., target] = offset + gain * qpos[..., source]
+        return qpos
+
+    def _couplings(self):
+        offsets = self.coupling_offsets or (0.0,) * len(self.coupled)
+        return zip(self.coupled, offsets, strict=True)
 
     @classmethod
     def load(
@@ -296,20 +311,7 @@ class Hand:
             )
         mocap_id = int(m.body_mocapid[palm]) if m.body_mocapid[palm] >= 0 else None
 
-        coupled = []
-        for e in range(m.neq):
-            if m.eq_type[e] == int(mujoco.mjtEq.mjEQ_JOINT) and m.eq_obj2id[e] >= 0:
-                target, source_joint = int(m.eq_obj1id[e]), int(m.eq_obj2id[e])
-                coupled.append(
-                    (
-                        int(m.jnt_qposadr[target]),
-                        int(m.jnt_qposadr[source_joint]),
-                        float(m.eq_data[e, 1]),
-                    )
-                )
-        for target, source_joint, gain in _tendon_couplings(m).values():
-            coupled.append((int(m.jnt_qposadr[target]), int(m.jnt_qposadr[source_joint]), gain))
-
+        couplings = _couplings(m, joints)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             device_model = mjx.put_model(m)
@@ -328,7 +330,8 @@ class Hand:
             object_qpos_address=object_qpos,
             palm_body_id=int(palm),
             palm_mocap_id=mocap_id,
-            coupled=tuple(coupled),
+            coupled=tuple(c[:3] for c in couplings),
+            coupling_offsets=tuple(c[3] for c in couplings),
             tendon=tendon,
             spec=spec,
         )
@@ -523,21 +526,70 @@ def _couple_distal_joints(spec) -> None:
                 spec.delete(actuator)
 
 
-def _tendon_couplings(m: mujoco.MjModel) -> dict:
-    """Tendon equalities of two joints with coefficients (1, -1): the second follows the first."""
-    out = {}
+def _couplings(m: mujoco.MjModel, actuated: list[int]) -> list[tuple[int, int, float, float]]:
+    """(follower qpos address, driver qpos address, gain, offset) of each active linear
+    equality between an actuated joint and a joint without an actuator of its own:
+
+    - a joint equality ``y - y0 = c0 + c1 (x - x0)`` (``polycoef``; ``x0, y0`` the joints'
+      ``qpos0``), whichever of the two joints is the actuated one;
+    - a fixed tendon of two joints ``L = c_a q_a + c_b q_b`` held at ``L0 + a0`` by a tendon
+      equality (``L0`` its length at ``qpos0``).
+
+    Equalities between two actuated joints, or two unactuated ones, are left to the
+    physics. A coupling of higher degree (``polycoef`` past ``c1``) is refused, by name.
+    """
+    driven = set(actuated)
+    jname = lambda j: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j)  # noqa: E731
+    out = []
     for e in range(m.neq):
-        if m.eq_type[e] != int(mujoco.mjtEq.mjEQ_TENDON) or m.eq_obj2id[e] >= 0:
+        if not m.eq_active0[e]:
             continue
-        t = int(m.eq_obj1id[e])
-        start, count = int(m.tendon_adr[t]), int(m.tendon_num[t])
-        if count != 2 or any(
-            m.wrap_type[start + i] != int(mujoco.mjtWrap.mjWRAP_JOINT) for i in range(2)
-        ):
+        pair = None
+        if m.eq_type[e] == int(mujoco.mjtEq.mjEQ_JOINT) and m.eq_obj2id[e] >= 0:
+            y, x = int(m.eq_obj1id[e]), int(m.eq_obj2id[e])
+            c = np.asarray(m.eq_data[e, :5], np.float64)
+            if (y in driven) == (x in driven):
+                continue
+            if np.any(c[2:] != 0):
+                label = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_EQUALITY, e) or f"#{e}"
+                raise ValueError(
+                    f"equality {label!r} couples joint {jname(y)!r} to {jname(x)!r} by the "
+                    f"polynomial polycoef = {c.tolist()}: only linear couplings (polycoef "
+                    "c0 c1 0 0 0) are supported"
+                )
+            y0, x0 = (float(m.qpos0[m.jnt_qposadr[j]]) for j in (y, x))
+            # The line y = (y0 + c0 - c1 x0) + c1 x, or x from y where y is the actuated one.
+            pair = (y, x, c[1], y0 + c[0] - c[1] * x0)
+        elif m.eq_type[e] == int(mujoco.mjtEq.mjEQ_TENDON) and m.eq_obj2id[e] < 0:
+            t = int(m.eq_obj1id[e])
+            start, count = int(m.tendon_adr[t]), int(m.tendon_num[t])
+            if count != 2 or any(
+                m.wrap_type[start + i] != int(mujoco.mjtWrap.mjWRAP_JOINT) for i in range(2)
+            ):
+                continue
+            (a, ca), (b, cb) = [
+                (int(m.wrap_objid[start + i]), float(m.wrap_prm[start + i])) for i in range(2)
+            ]
+            if (a in driven) == (b in driven):
+                continue
+            length = float(m.tendon_length0[t]) + float(m.eq_data[e, 0])
+            if b in driven:  # the follower is the unactuated one
+                (a, ca), (b, cb) = (b, cb), (a, ca)
+            if cb != 0:  # q_b = (length - c_a q_a) / c_b
+                pair = (b, a, -ca / cb, length / cb)
+        if pair is None:
             continue
-        (j1, c1), (j2, c2) = [
-            (int(m.wrap_objid[start + i]), float(m.wrap_prm[start + i])) for i in range(2)
-        ]
-        if c2 != 0:
-            out[t] = (j2, j1, -c1 / c2)
+        follower, driver, gain, offset = pair
+        if follower in driven:  # invert: the actuated joint drives
+            if gain == 0:
+                continue
+            follower, driver, gain, offset = driver, follower, 1.0 / gain, -offset / gain
+        out.append(
+            (
+                int(m.jnt_qposadr[follower]),
+                int(m.jnt_qposadr[driver]),
+                float(gain),
+                float(offset),
+            )
+        )
     return out

@@ -287,6 +287,69 @@ def test_couplings_by_joint_equality_and_tendon():
     assert hand.coupled == ((m.joint("if_dip").qposadr[0], m.joint("if_pip").qposadr[0], 1.0),)
 
 
+def _equality_violations(hand, q) -> np.ndarray:
+    """MuJoCo's own residuals (efc_pos) of the model's equality rows at full_qpos(q)."""
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(hand.full_qpos(q), np.float64)
+    mujoco.mj_forward(m, d)
+    rows = np.flatnonzero(d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+    return d.efc_pos[rows]
+
+
+def test_couplings_follow_mujocos_equalities():
+    """Coupled joints as MuJoCo's constraint wants them (its efc_pos is the reference): a
+    joint equality's constant term and the joints' reference positions, a tendon equality
+    with the actuated joint listed second and a nonzero length, an equality that names the
+    actuated joint as joint1; inactive equalities and higher degrees."""
+    text = open(ALLEGRO).read()
+    without = "\n".join(line for line in text.splitlines() if 'name="ffa3"' not in line)
+    ref = without.replace('name="ffj3"', 'name="ffj3" ref="0.1"').replace(
+        'name="ffj2"', 'name="ffj2" ref="0.05"'
+    )
+    assert 'ref="0.1"' in ref and 'ref="0.05"' in ref
+    q = np.linspace(0.1, 0.5, 15)
+    for equality in (
+        '<joint joint1="ffj3" joint2="ffj2" polycoef="0.2 0.5 0 0 0"/>',
+        '<joint joint1="ffj2" joint2="ffj3" polycoef="-0.1 2 0 0 0"/>',  # ffj2 is actuated
+    ):
+        hand = mjx_hand.Hand.load(
+            ref.replace("</mujoco>", f"<equality>{equality}</equality></mujoco>")
+        )
+        assert "ffj3" not in hand.joint_names and len(hand.coupled) == 1
+        violation = _equality_violations(hand, q)
+        assert violation.size == 1
+        np.testing.assert_allclose(violation, 0.0, atol=1e-6)  # full_qpos: float32
+
+    lines = open(LEAP).read().splitlines()
+    tendon = "\n".join(line for line in lines if 'joint="if_dip"' not in line)
+    tendon = tendon.replace(
+        "</mujoco>",
+        '<tendon><fixed name="if_link"><joint joint="if_dip" coef="-0.7"/>'
+        '<joint joint="if_pip" coef="1"/></fixed></tendon>'
+        '<equality><tendon tendon1="if_link" polycoef="0.05 0 0 0 0"/></equality></mujoco>',
+    )
+    hand = mjx_hand.Hand.load(tendon)
+    m = hand.mj_model
+    assert "if_dip" not in hand.joint_names and "if_pip" in hand.joint_names
+    assert [c[0] for c in hand.coupled] == [m.joint("if_dip").qposadr[0]]  # the follower
+    np.testing.assert_allclose(_equality_violations(hand, q), 0.0, atol=1e-6)
+
+    inactive = without.replace(
+        "</mujoco>",
+        '<equality><joint joint1="ffj3" joint2="ffj2" polycoef="0 0.8 0 0 0" active="false"/>'
+        "</equality></mujoco>",
+    )
+    assert mjx_hand.Hand.load(inactive).coupled == ()
+    cubic = without.replace(
+        "</mujoco>",
+        '<equality><joint name="curl" joint1="ffj3" joint2="ffj2" polycoef="0 1 0 0.3 0"/>'
+        "</equality></mujoco>",
+    )
+    with pytest.raises(ValueError, match=r"equality 'curl' couples joint 'ffj3' to 'ffj2'"):
+        mjx_hand.Hand.load(cubic)
+
+
 # --------------------------------------------------------------------- errors
 
 
