@@ -76,16 +76,16 @@ def default_task(
     geom = int(m.body_geomadr[hand.object_body_id])
     radius = float(m.geom_size[geom, 0])  # sphere/cylinder radius, box half-size in x
     start_q = hand.qpos0[hand.qpos_ids]
-    base = _common_root(m, [int(b) for b in hand.fingertip_body_ids])
-    roots = []
-    for body in hand.fingertip_body_ids:
-        body = int(body)
-        while int(m.body_parentid[body]) != base:
-            body = int(m.body_parentid[body])
-        roots.append(d.xpos[body])
-    direction = np.array(roots) - centre
+    direction = _finger_roots(m, d, hand) - centre
     direction[:, 2] = 0.0
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    length = np.linalg.norm(direction, axis=1, keepdims=True)
+    if np.any(length < 1e-9):
+        f = int(np.flatnonzero(length[:, 0] < 1e-9)[0])
+        raise ValueError(
+            f"fingertip {hand.fingertip_names[f]!r}: its finger's root is straight above or below "
+            "the object's centre, so there is no side to grasp it from"
+        )
+    direction /= length
     widths = np.array([_fingertip_width(m, hand, f) for f in range(hand.num_fingertips)])
     direction = _spread(direction, (widths + gap) / max(radius - press, 1e-6))
     grasp = centre + (radius - press) * direction
@@ -98,6 +98,23 @@ def default_task(
     durations = np.asarray(durations, np.float32)
     accels = 2.0 * np.asarray(lspb_jax.accel_bounds(points, durations)) + 1.0
     return Task(points, durations, accels.astype(np.float32), grasp, np.asarray(solved.residual))
+
+
+def _finger_roots(m: mujoco.MjModel, d: mujoco.MjData, hand: Hand) -> np.ndarray:
+    """(F, 3) where each finger starts: the fingertip's ancestor just below the fingertips'
+    common root body, or the fingertip site itself where it is on that body (one fingertip,
+    or one on the palm)."""
+    base = _common_root(m, [int(b) for b in hand.fingertip_body_ids])
+    roots = []
+    for body, site in zip(hand.fingertip_body_ids, hand.fingertip_site_ids, strict=True):
+        body = int(body)
+        if body == base:
+            roots.append(d.site_xpos[int(site)])
+            continue
+        while int(m.body_parentid[body]) != base:
+            body = int(m.body_parentid[body])
+        roots.append(d.xpos[body])
+    return np.array(roots)
 
 
 def _fingertip_width(m: mujoco.MjModel, hand: Hand, index: int) -> float:

@@ -479,6 +479,19 @@ def test_default_task_puts_a_fingertip_on_the_object_each(scenes, tasks, name):
     assert np.min(gaps[~np.eye(4, dtype=bool)]) > 0.022
 
 
+def test_default_task_with_one_fingertip():
+    """One fingertip (its body is the fingertips' common root): the task approaches the
+    object from that fingertip's side (it looped forever looking for the finger's root)."""
+    hand = mjx_hand.Hand.load(fingertips=("f2_tip",))
+    task = mjx_hand.default_task(hand)
+    assert task.targets.shape == (1, 3) and np.all(np.asarray(task.residual) < 1e-3)
+    d = forward(hand)
+    centre, tip = d.xpos[hand.object_body_id], d.site_xpos[hand.fingertip_site_ids[0]]
+    side = (task.targets[0] - centre)[:2]
+    towards = (tip - centre)[:2]
+    assert side @ towards / np.linalg.norm(side) / np.linalg.norm(towards) > 0.999
+
+
 def task_plans(task):
     """A batch of two plans: the default task's, and one 20% slower."""
     points = np.stack([task.points, task.points])
