@@ -185,7 +185,12 @@ class Hand:
         """
         spec = read_spec(source)
         if any(x is not None for x in (object_shape, object_size, object_mass, object_friction)):
-            _edit_object(spec, object_body, object_shape, object_size, object_mass, object_friction)
+            before = compile_spec(spec) if (object_shape, object_size) != (None, None) else None
+            body, geom = _edit_object(
+                spec, object_body, object_shape, object_size, object_mass, object_friction
+            )
+            if before is not None:
+                _keep_resting(spec, before, body, geom)
         if tendon:
             _couple_distal_joints(spec)
         mj_model = compile_spec(spec)
@@ -468,6 +473,12 @@ def _edit_object(spec, object_body, shape, size, mass, friction) -> None:
     if shape is not None:
         if shape not in OBJECT_SHAPES:
             raise ValueError(f"object_shape {shape!r} must be one of {sorted(OBJECT_SHAPES)}")
+        if size is None and OBJECT_SHAPES[shape] != geom.type and shape != "sphere":
+            raise ValueError(
+                f"object_shape {shape!r} replaces the object's "
+                f"{mujoco.mjtGeom(int(geom.type)).name[7:].lower()}: give its object_size too "
+                "(cylinder: radius and half height; box: half sizes) [m]"
+            )
         geom.type = OBJECT_SHAPES[shape]
     if size is not None:
         values = np.atleast_1d(np.asarray(size, float))
@@ -500,6 +511,41 @@ def _edit_object(spec, object_body, shape, size, mass, friction) -> None:
     if friction is not None:
         friction = _checks.real("object_friction", friction, above=0.0)
         geom.friction = [friction, geom.friction[1], geom.friction[2]]
+    return bodies[0], geom
+
+
+def lowest_offset(m: mujoco.MjModel, geom_id: int) -> float:
+    """How far [m] the geom reaches below its body's origin, in the world's z, at qpos0."""
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    body = int(m.geom_bodyid[geom_id])
+    half = m.geom_aabb[geom_id, 3:]  # the box around the geom, in its frame
+    centre = d.geom_xpos[geom_id] + d.geom_xmat[geom_id].reshape(3, 3) @ m.geom_aabb[geom_id, :3]
+    reach = np.abs(d.geom_xmat[geom_id].reshape(3, 3)) @ half  # half extents in the world
+    return float(d.xpos[body][2] - (centre[2] - reach[2]))
+
+
+def _keep_resting(spec, before: mujoco.MjModel, body, geom) -> None:
+    """Move the edited object's body (and its keyframe positions) up or down so that its
+    lowest point stays where the original geom's was: a resting object keeps resting."""
+    after = compile_spec(spec)
+    ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, geom.name) for m in (before, after)]
+    if not geom.name:  # unnamed: the body's only geom
+        ids = [int(m.body_geomadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body.name)])
+               for m in (before, after)]  # fmt: skip
+    rise = lowest_offset(after, ids[1]) - lowest_offset(before, ids[0])
+    pos = np.asarray(body.pos, float).copy()
+    pos[2] += rise
+    body.pos = pos
+    body_id = mujoco.mj_name2id(after, mujoco.mjtObj.mjOBJ_BODY, body.name)
+    free = [j for j in range(after.njnt) if after.jnt_bodyid[j] == body_id]
+    z = int(after.jnt_qposadr[free[0]]) + 2
+    for key in spec.keys:
+        qpos = np.asarray(key.qpos, float)
+        if qpos.size == after.nq:
+            qpos = qpos.copy()
+            qpos[z] += rise
+            key.qpos = qpos
 
 
 def _couple_distal_joints(spec) -> None:

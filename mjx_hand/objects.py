@@ -33,7 +33,7 @@ import numpy as np
 
 from lspb_jax import _validate
 from mjx_hand import _checks
-from mjx_hand.model import Hand, compile_spec, mjx
+from mjx_hand.model import Hand, compile_spec, lowest_offset, mjx
 
 RANGES = {"radius": (0.8, 1.2), "mass": (0.5, 2.0), "friction": (0.4, 1.0), "placement": 0.01}
 """The default randomization: radius +-20%, mass x0.5-2, friction 0.4-1.0, placement +-1 cm."""
@@ -179,7 +179,7 @@ def edit_spec(spec: mujoco.MjSpec, hand: Hand, variant: Objects) -> mujoco.MjSpe
     geom.friction = [float(variant.friction[0]), geom.friction[1], geom.friction[2]]
     geom.priority = int(np.max(m.geom_priority)) + 1
     # Scale about the lowest point (in the world's z), so a resting object keeps resting.
-    lowest = _lowest_offset(m, geom_id)
+    lowest = lowest_offset(m, geom_id)
     pos = np.asarray(body.pos, float).copy()
     pos[:2] += np.asarray(variant.offset[0], float)
     pos[2] += (scale - 1.0) * lowest
@@ -256,14 +256,3 @@ def start_qpos(hand: Hand, model: mujoco.MjModel) -> np.ndarray:
     if not hand.mj_model.nkey:
         return model.qpos0.copy()
     return hand.qpos0 + (model.qpos0 - hand.mj_model.qpos0)
-
-
-def _lowest_offset(m: mujoco.MjModel, geom_id: int) -> float:
-    """How far [m] the geom reaches below its body's origin, in the world's z, at qpos0."""
-    d = mujoco.MjData(m)
-    mujoco.mj_forward(m, d)
-    body = int(m.geom_bodyid[geom_id])
-    half = m.geom_aabb[geom_id, 3:]  # the box around the geom, in its frame
-    centre = d.geom_xpos[geom_id] + d.geom_xmat[geom_id].reshape(3, 3) @ m.geom_aabb[geom_id, :3]
-    reach = np.abs(d.geom_xmat[geom_id].reshape(3, 3)) @ half  # half extents in the world
-    return float(d.xpos[body][2] - (centre[2] - reach[2]))

@@ -112,6 +112,35 @@ def test_variants_load(hand):
         )
 
 
+def test_an_edited_object_still_rests_on_the_table(hand):
+    """object_size / object_shape keep the object's lowest point where it was (MuJoCo's
+    geometry of the unedited model is the reference), and a second of C MuJoCo physics
+    with the hand still leaves it there: a larger sphere used to start inside the table
+    and jump, a smaller one to fall."""
+    m0 = hand.mj_model
+    d0 = mujoco.MjData(m0)
+    d0.qpos[:] = hand.qpos0
+    mujoco.mj_forward(m0, d0)
+    geom0 = m0.body_geomadr[hand.object_body_id]
+    bottom = d0.geom_xpos[geom0][2] - m0.geom_size[geom0][0]  # the nominal sphere's bottom
+    for shape, size, half_height in (
+        ("sphere", 0.045, 0.045), ("sphere", 0.02, 0.02), ("box", 0.025, 0.025),
+        ("cylinder", (0.03, 0.02), 0.02),
+    ):  # fmt: skip
+        variant = mjx_hand.Hand.load(object_shape=shape, object_size=size)
+        m = variant.mj_model
+        d = mujoco.MjData(m)
+        d.qpos[:] = variant.qpos0
+        d.ctrl[variant.actuator_ids] = variant.qpos0[variant.qpos_ids]
+        mujoco.mj_forward(m, d)
+        start = d.xpos[variant.object_body_id][2]
+        assert start - half_height == pytest.approx(bottom, abs=1e-9), (shape, size)
+        mujoco.mj_step(m, d, nstep=int(round(1.0 / m.opt.timestep)))
+        assert abs(d.xpos[variant.object_body_id][2] - start) < 1e-3, (shape, size)
+    with pytest.raises(ValueError, match=r"object_shape 'box' replaces the object's sphere: give"):
+        mjx_hand.Hand.load(object_shape="box")
+
+
 def test_closing_plan_grasps_and_holds(hand, grasp):
     planned, out = grasp
     assert not out.diverged[0]
