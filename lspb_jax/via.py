@@ -403,13 +403,15 @@ def _prepare(points, durations, accels, initial_velocity=None):
             "broadcast together"
         ) from None
     originals = {"points": points.shape, "durations": durations.shape, "accels": accels.shape}
-    if _validate.is_concrete(points, durations, accels):
-        for name, value in (("points", points), ("durations", durations), ("accels", accels)):
+    for name, value in (("points", points), ("durations", durations), ("accels", accels)):
+        if _validate.is_concrete(value):  # each argument alone: any of them may be traced
             _validate.check_finite(name, value)
+    if _validate.is_concrete(durations):
         _validate.check_positive("durations", durations, "a segment duration")
+    if _validate.is_concrete(accels):
         _validate.check_positive("accels", accels, "an acceleration magnitude")
-        if initial_velocity is not None:
-            _validate.check_finite("initial_velocity", initial_velocity)
+    if initial_velocity is not None and _validate.is_concrete(initial_velocity):
+        _validate.check_finite("initial_velocity", initial_velocity)
     full = (*batch, n, joints)
     if initial_velocity is not None:
         initial_velocity = jnp.broadcast_to(initial_velocity, (*batch, joints))

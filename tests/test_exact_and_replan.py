@@ -159,6 +159,28 @@ def test_replan_gradients_match_finite_differences(x64, n):
     )
 
 
+def test_only_the_initial_velocity_traced(x64):
+    """grad and vmap over initial_velocity alone, the other arguments concrete (the eager
+    value checks used to run on the traced velocity and fail)."""
+    points = np.array([[0.0, 0.0], [1.0, 0.5], [0.5, 0.5]])
+    durations = np.array([1.0, 1.0])
+    t = np.linspace(0.0, 2.0, 9)
+
+    def f(v0):
+        s = lspb_jax.evaluate(lspb_jax.plan(points, durations, 20.0, initial_velocity=v0), t)
+        return jnp.sum(s.q) + 0.3 * jnp.sum(s.qd)
+
+    v0 = np.array([0.3, -0.2])
+    grad = jax.grad(f)(v0)
+    h = 1e-6
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = h
+        np.testing.assert_allclose(grad[j], (f(v0 + e) - f(v0 - e)) / (2 * h), rtol=1e-6)
+    batch = np.array([v0, -v0, 0.5 * v0])
+    np.testing.assert_allclose(jax.vmap(f)(batch), [f(v) for v in batch], rtol=1e-13)
+
+
 def test_replan_bad_input():
     points = np.array([[0.0, 0.0], [1.0, -1.0]])
     with pytest.raises(ValueError, match=r"initial_velocity\[1\] = nan is not finite"):
