@@ -289,8 +289,10 @@ def _single_segment_moving(displacement, duration, accels, v0, tolerance):
     and the root is unique. For each sign pattern (s1, s2) of (v - v0, v) f
     is a quadratic A v^2 + B v + C = 0 with A = -(s1/(2|a_0|) + s2/(2|a_1|)),
     B = td + s1 v0/|a_0|, C = -s1 v0^2/(2|a_0|) - dq; its root with
-    f' = +sqrt(B^2 - 4AC) >= 0 is v = -2C / (B + sqrt(B^2 - 4AC)). The
-    candidate whose signs are consistent is the solution.
+    f' = +sqrt(B^2 - 4AC) >= 0 is v = -2C / (B + sqrt(B^2 - 4AC)) =
+    (sqrt(B^2 - 4AC) - B) / (2A), the first form used where B >= 0 and the
+    second where B < 0 (no cancellation either way). The candidate whose
+    signs are consistent is the solution.
     """
     start, end = accels[..., :1, :], accels[..., 1:, :]
     scale = jnp.abs(v0) + jnp.abs(displacement) / duration + _numerics.eps(duration.dtype)
@@ -301,11 +303,19 @@ def _single_segment_moving(displacement, duration, accels, v0, tolerance):
         b = duration + s1 * v0 / start
         c = -s1 * 0.5 * jnp.square(v0) / start - displacement
         discriminant = jnp.square(b) - 4.0 * a * c
-        denominator = b + _numerics.safe_sqrt(discriminant)
-        candidate = _numerics.safe_divide(-2.0 * c, denominator)
+        root = _numerics.safe_sqrt(discriminant)
+        # The root with f' = +sqrt(discriminant), in the form without cancellation:
+        # -2C / (B + sqrt) where B >= 0, (sqrt - B) / (2A) where B < 0 (then a joint
+        # that cannot stop within td still has a solution when A > 0).
+        candidate = jnp.where(
+            b >= 0,
+            _numerics.safe_divide(-2.0 * c, b + root),
+            _numerics.safe_divide(root - b, 2.0 * a),
+        )
+        solvable = jnp.where(b >= 0, b + root > 0, a != 0)
         consistent = (
             (discriminant >= -tolerance * jnp.square(b))
-            & (denominator > 0)
+            & solvable
             & (s1 * (candidate - v0) >= -tolerance * scale)
             & (s2 * candidate >= -tolerance * scale)
         )

@@ -159,6 +159,53 @@ def test_replan_gradients_match_finite_differences(x64, n):
     )
 
 
+def _moving_single_segment_solutions(dq, td, v0, a0, a1):
+    """Every cruise velocity of a two-point plan from v0, by brute force: each sign pattern's
+    quadratic solved by numpy.roots, kept where its signs and linear time are consistent."""
+    solutions = []
+    for s1 in (1.0, -1.0):
+        for s2 in (1.0, -1.0):
+            A = -(s1 / (2 * a0) + s2 / (2 * a1))
+            B, C = td + s1 * v0 / a0, -s1 * v0**2 / (2 * a0) - dq
+            roots = np.roots([A, B, C]) if A != 0 else np.array([-C / B])
+            for r in roots[np.abs(np.imag(roots)) < 1e-12].real:
+                linear = td - abs(r - v0) / a0 - abs(r) / a1
+                if s1 * (r - v0) >= -1e-12 and s2 * r >= -1e-12 and linear >= -1e-9:
+                    solutions.append(r)
+    return solutions
+
+
+def test_two_point_replans_solved_wherever_a_solution_exists(x64):
+    """n = 2 from a moving start against a brute-force solve: feasible exactly where a cruise
+    velocity exists, and that velocity. Among them joints that cannot stop from v0 within td
+    (td < v0 / a0), which were flagged infeasible."""
+    # Known answer: decelerate from 1.4 to 1.189189 at 1.2, cruise, stop at 16.
+    planned = lspb_jax.plan([[0.0], [0.45]], [0.4], [[1.2], [16.0]], initial_velocity=[1.4])
+    expected = _moving_single_segment_solutions(0.45, 0.4, 1.4, 1.2, 16.0)
+    assert len(expected) == 1 and expected[0] == pytest.approx(1.1891891891891893)
+    assert float(planned.linear_velocities[0, 0]) == pytest.approx(expected[0], rel=1e-12)
+    rng = np.random.default_rng(2)
+    B = 1000
+    dq, td, v0 = rng.uniform(-1, 1, B), rng.uniform(0.3, 1.5, B), rng.uniform(-3, 3, B)
+    a0, a1 = rng.uniform(1, 20, B), rng.uniform(1, 20, B)
+    planned = jax.jit(lspb_jax.plan)(
+        np.stack([np.zeros(B), dq], -1)[..., None],
+        td[:, None],
+        np.stack([a0, a1], -1)[..., None],
+        initial_velocity=v0[:, None],
+    )
+    feasible = np.asarray(planned.feasible)[:, 0]
+    velocity = np.asarray(planned.linear_velocities)[:, 0, 0]
+    cannot_stop = 0
+    for i in range(B):
+        solutions = _moving_single_segment_solutions(dq[i], td[i], v0[i], a0[i], a1[i])
+        assert feasible[i] == bool(solutions), i
+        if solutions:
+            assert min(abs(s - velocity[i]) for s in solutions) < 1e-9, i
+            cannot_stop += td[i] < abs(v0[i]) / a0[i]
+    assert cannot_stop > 0  # the case that was missed is among them
+
+
 def test_only_the_initial_velocity_traced(x64):
     """grad and vmap over initial_velocity alone, the other arguments concrete (the eager
     value checks used to run on the traced velocity and fail)."""
