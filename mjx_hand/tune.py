@@ -126,11 +126,17 @@ def tune(
         ``learning_rate`` (injected as state: ``optax.inject_hyperparams``).
       clip_norm: per-element gradient norm limit (:func:`clip_per_element`,
         first in the optimizer's chain); None: no clipping.
-      tune_accels, tune_durations, tune_points: what is optimized.
+      tune_accels, tune_durations, tune_points: what is optimized. A frozen
+        parameter keeps its start value; the accelerations' parameters are
+        relative to a bound that depends on the durations and points (module
+        doc), so with ``tune_accels=False`` the accelerations still follow
+        tuned durations or points, and are exactly the start's only when
+        those are frozen too.
       duration_range: each duration stays within these factors of its start.
       point_range: largest via-point offset [rad].
-      init_noise: standard deviation of Gaussian noise on the start
-        parameters (random restarts; reproducible through ``seed``).
+      init_noise: standard deviation of Gaussian noise on the start's tuned
+        parameters (random restarts; reproducible through ``seed``); frozen
+        ones are not perturbed.
       perturbations: ``K`` (even, 0: off): average each step's gradient over
         ``K`` perturbations of the tuned parameters, ``eps`` and ``-eps`` in
         pairs, drawn from ``seed`` and the step (a resumed run draws the same);
@@ -218,10 +224,8 @@ def tune(
         "high": durations * high,
         "points": points,
     }
-    params = _initial_params(
-        fixed, durations, accels, low, high, init_noise, seed, tune_points, point_range
-    )
     flags = (tune_accels, tune_durations, tune_points)
+    params = _initial_params(fixed, durations, accels, init_noise, seed, flags)
     active = [name for name, on in zip(NAMES, flags, strict=True) if on]
 
     step, decode = _functions(
@@ -465,7 +469,9 @@ def perturbation_noise(params, active, K, seed, k) -> dict:
     return noise
 
 
-def _initial_params(fixed, durations, accels, low, high, noise, seed, tune_points, point_range):
+def _initial_params(fixed, durations, accels, noise, seed, flags):
+    """The start's unconstrained parameters; ``noise`` (init_noise) added to the tuned
+    ones only (``flags``: tune_accels, tune_durations, tune_points), frozen ones stay put."""
     span = np.maximum(fixed["high"] - fixed["low"], 1e-12)
     fraction = np.clip((durations - fixed["low"]) / span, 1e-6, 1 - 1e-6)
     phi = np.log(fraction) - np.log1p(-fraction)
@@ -477,8 +483,8 @@ def _initial_params(fixed, durations, accels, low, high, noise, seed, tune_point
     }
     if noise:
         keys = jax.random.split(jax.random.key(seed), 3)
-        for key, name in zip(keys, NAMES, strict=True):
-            if name == "points" and not tune_points:
+        for key, name, tuned in zip(keys, NAMES, flags, strict=True):
+            if not tuned:
                 continue
             params[name] = params[name] + noise * np.asarray(
                 jax.random.normal(key, params[name].shape, jnp.float32)

@@ -23,11 +23,28 @@ def test_frozen_accels_keep_their_parameters():
     assert not np.allclose(result.durations, START_DURATIONS)  # durations did move
 
 
-def test_frozen_durations_stay():
+@pytest.mark.parametrize("init_noise", [0.0, 0.5])
+def test_frozen_durations_stay(init_noise):
+    """Frozen durations keep their start, with random restarts too (init_noise perturbed
+    them: 0.4 s became 0.29 s)."""
     objective = PlanCost()
-    result = tune(objective, START_DURATIONS, START_ACCELS, steps=5, tune_durations=False, **QUIET)
+    result = tune(
+        objective, START_DURATIONS, START_ACCELS, steps=5, tune_durations=False,
+        init_noise=init_noise, **QUIET,
+    )  # fmt: skip
     np.testing.assert_allclose(result.durations, START_DURATIONS, rtol=1e-6)
     assert not np.allclose(result.accels, START_ACCELS)  # accelerations did move
+
+
+def test_init_noise_leaves_frozen_accel_parameters_alone():
+    objective = PlanCost()
+    points = np.broadcast_to(objective.points, START_ACCELS.shape)
+    start = lspb_jax.accels_to_params(points, START_DURATIONS, START_ACCELS)
+    result = tune(
+        objective, START_DURATIONS, START_ACCELS, steps=3, tune_accels=False, init_noise=0.5,
+        **QUIET,
+    )  # fmt: skip
+    np.testing.assert_array_equal(result.params["accel"], np.asarray(start, np.float32))
 
 
 @pytest.mark.parametrize("weight, bound", [(50.0, "low"), (-50.0, "high")])
