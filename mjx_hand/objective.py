@@ -377,6 +377,17 @@ class Objective:
         sample = lspb_jax.evaluate(planned, tick_times(self._config(), planned.points.dtype))
         return planned, feasible, (sample.q, sample.qd)
 
+    def movable_points(self) -> np.ndarray:
+        """(n, J) which via-point coordinates ``tune(tune_points=True)`` may move: the
+        interior points, except the grasp (with ``planned_lift`` the point before the last,
+        where the lift starts) and the palm's rise (``planned_lift``'s last coordinate)."""
+        n, J = self.points.shape
+        movable = np.zeros((n, J), bool)
+        movable[1 : n - 2 if self.planned_lift else n - 1] = True
+        if self.planned_lift:
+            movable[:, -1] = False
+        return movable
+
     def arrival_time(self, planned: lspb_jax.Plan) -> jax.Array:
         """(...) when the fingertips should be at their targets [s]: the plan's end, or with
         ``planned_lift`` the via point before the last (where the lift segment starts)."""

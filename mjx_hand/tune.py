@@ -9,8 +9,10 @@ map to valid plans for *any* value, so every iterate is feasible:
   start durations times ``duration_range``;
 - accelerations: :func:`lspb_jax.accels_from_params` (above a sufficient
   bound computed from the current points and durations);
-- via points (``tune_points``, interior points only, the start and the grasp
-  stay put): ``points + point_range tanh(psi)``.
+- via points (``tune_points``): ``points + point_range tanh(psi)`` for the
+  coordinates ``objective.movable_points()`` allows (an ``Objective``: the
+  interior points but the grasp, never a planned lift's rise; an objective
+  without the method: the interior points); the start and the grasp stay put.
 
 With ``perturbations=K`` each step's gradient is the mean of the autodiff
 gradients at ``K`` antithetic perturbations ``params + sigma eps`` of each
@@ -228,8 +230,16 @@ def tune(
     params = _initial_params(fixed, durations, accels, init_noise, seed, flags)
     active = [name for name, on in zip(NAMES, flags, strict=True) if on]
 
+    # The via-point coordinates tune_points may move: the objective's (Objective.movable_points:
+    # never the start, the grasp or a planned lift's rise), else the interior points.
+    n, J = np.shape(points)[-2:]
+    movable = getattr(objective, "movable_points", None)
+    movable = np.asarray(movable() if movable else _interior(n, J), bool)
+    if movable.shape != (n, J):
+        raise ValueError(f"objective.movable_points() has shape {movable.shape}; expected {(n, J)}")
+    ranges = tuple(map(tuple, np.where(movable, point_range, 0.0).tolist()))
     step, decode = _functions(
-        objective, flags, clip_norm, point_range, optimizer_key, optimizer, mesh, K, sigma
+        objective, flags, clip_norm, ranges, optimizer_key, optimizer, mesh, K, sigma
     )
     params = _sharding.shard_batch(params, mesh)
     fixed = _sharding.shard_batch(fixed, mesh)
@@ -492,15 +502,23 @@ def _initial_params(fixed, durations, accels, noise, seed, flags):
     return params
 
 
+def _interior(n: int, J: int) -> np.ndarray:
+    """(n, J) True at the interior via points (not the first or the last)."""
+    movable = np.zeros((n, J), bool)
+    movable[1:-1] = True
+    return movable
+
+
 def _decode(params, fixed, flags, point_range):
+    """(durations, accels, points) of unconstrained ``params``; ``point_range`` the (n, J)
+    largest offset of each via-point coordinate (0 where it stays)."""
     tune_accels, tune_durations, tune_points = flags
     phi = params["duration"] if tune_durations else jax.lax.stop_gradient(params["duration"])
     durations = fixed["low"] + (fixed["high"] - fixed["low"]) * jax.nn.sigmoid(phi)
     points = fixed["points"]
     if tune_points:
-        offset = point_range * jnp.tanh(params["points"])
-        interior = jnp.zeros(points.shape[-2], bool).at[1:-1].set(True)[:, None]
-        points = points + jnp.where(interior, offset, 0.0)
+        ranges = jnp.broadcast_to(jnp.asarray(point_range, points.dtype), points.shape)
+        points = points + ranges * jnp.tanh(params["points"])
     theta = params["accel"] if tune_accels else jax.lax.stop_gradient(params["accel"])
     accels = lspb_jax.accels_from_params(points, durations, theta)
     return durations, accels, points

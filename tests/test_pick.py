@@ -164,6 +164,22 @@ def test_planned_lift_moves_the_palm_as_planned_and_objects_by_variant(hand):
         mjx_hand.cpu_rollout(hand, planned, horizon=0.4)  # without planned_lift
 
 
+def test_tune_points_keeps_the_grasp_and_the_planned_rise(hand):
+    """On the pick task only the approach point's joints are movable: not the start, the
+    grasp (where the lift starts) or the lifted pose, and never the palm's rise [m]."""
+    task = mjx_hand.pick_task(hand, durations=(0.1, 0.1, 0.15), lift_height=0.03)
+    objective = mjx_hand.Objective.create(
+        hand, task, planned_lift=True, backend="mujoco", hold=0.05
+    )
+    movable = objective.movable_points()
+    J = hand.num_joints
+    assert movable.shape == (4, J + 1)
+    np.testing.assert_array_equal(np.flatnonzero(movable.any(axis=1)), [1])
+    assert movable[1, :J].all() and not movable[:, J].any()
+    plain = mjx_hand.Objective.create(hand, mjx_hand.default_task(hand), backend="mujoco")
+    np.testing.assert_array_equal(np.flatnonzero(plain.movable_points().any(axis=1)), [1])
+
+
 def test_objective_over_objects_is_the_mean_over_single_objects(hand):
     task = mjx_hand.pick_task(hand, durations=(0.1, 0.1, 0.15), lift_height=0.03)
     objects = sample_objects(3, 2)

@@ -90,6 +90,26 @@ def test_tune_points_moves_only_interior_points_within_range():
     assert np.all(lspb_jax.plan(result.points, result.durations, result.accels).feasible)
 
 
+def test_tune_points_moves_only_what_the_objective_allows():
+    """An objective's movable_points mask is obeyed: here only joint 0 of point 1."""
+
+    class OneCoordinate(PlanCost):
+        def movable_points(self):
+            mask = np.zeros(self.points.shape, bool)
+            mask[1, 0] = True
+            return mask
+
+    objective = OneCoordinate(effort=0.0, goal_offset=1.0)
+    result = tune(
+        objective, START_DURATIONS, START_ACCELS, steps=20, tune_points=True,
+        point_range=0.05, optimizer=optax.adam(0.3), init_noise=0.3, **QUIET,
+    )  # fmt: skip
+    offset = result.points - objective.points
+    assert np.all(offset[:, 1, 0] > 0.04)  # pulled towards the goal
+    offset[:, 1, 0] = 0.0
+    np.testing.assert_array_equal(offset, 0.0)  # nothing else moved
+
+
 def test_the_tuning_step_is_traced_once():
     """Five steps, one trace of the step (objective.evaluate runs in Python only when traced).
 
