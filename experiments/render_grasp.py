@@ -138,6 +138,8 @@ def simulate_and_render(hand, plan, args, timing):
     # joints at the plan's first point (coupled joints following), ctrl there too.
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(hand.full_qpos(np.asarray(one.points[0]), hand.qpos0))
+    d.mocap_pos[:], d.mocap_quat[:] = hand.mocap_pos0, hand.mocap_quat0  # keyframe 0's
+    d.ctrl[:] = hand.ctrl0
     d.ctrl[hand.actuator_ids] = np.asarray(one.points[0])
     mujoco.mj_forward(m, d)
     mocap0 = d.mocap_pos.copy()

@@ -227,12 +227,10 @@ def open_loop_inputs(
     if m.nmocap:
         spec |= int(mujoco.mjtState.mjSTATE_MOCAP_POS)
     controls = np.zeros((B, config.num_ticks, m.nu + 3 * m.nmocap))
+    controls[..., : m.nu] = hand.ctrl0  # what the plan does not drive holds keyframe 0's
     controls[..., hand.actuator_ids] = target
     if m.nmocap:
-        mocap_bodies = np.flatnonzero(m.body_mocapid >= 0)
-        mocap0 = np.zeros((m.nmocap, 3))
-        mocap0[m.body_mocapid[mocap_bodies]] = m.body_pos[mocap_bodies]
-        mocap = np.broadcast_to(mocap0, (B, config.num_ticks, m.nmocap, 3)).copy()
+        mocap = np.broadcast_to(hand.mocap_pos0, (B, config.num_ticks, m.nmocap, 3)).copy()
         if config.planned_lift:
             mocap[..., hand.palm_mocap_id, 2] += planned[..., J]
         elif hand.palm_mocap_id is not None and config.lift_height:
@@ -368,6 +366,7 @@ def _initial_states(hand: Hand, m: mujoco.MjModel, first_points, base) -> np.nda
     full[:, hand.qpos_ids] = first_points
     hand.follow_couplings(full)
     d = mujoco.MjData(m)
+    d.mocap_pos[:], d.mocap_quat[:] = hand.mocap_pos0, hand.mocap_quat0
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     template = np.zeros(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, template, spec)

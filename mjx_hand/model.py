@@ -116,6 +116,29 @@ class Hand:
             return self.mj_model.key_qpos[0].copy()
         return self.mj_model.qpos0.copy()
 
+    @property
+    def ctrl0(self) -> np.ndarray:
+        """(nu,) the controls at the start (keyframe 0's if the model has one, else zeros):
+        what actuators the plan does not drive hold."""
+        m = self.mj_model
+        return m.key_ctrl[0].copy() if m.nkey else np.zeros(m.nu)
+
+    @property
+    def mocap_pos0(self) -> np.ndarray:
+        """(nmocap, 3) mocap positions at the start (keyframe 0's, else the bodies' own)."""
+        m = self.mj_model
+        if m.nkey:
+            return m.key_mpos[0].reshape(m.nmocap, 3).copy()
+        return _mocap_field(m, m.body_pos, 3)
+
+    @property
+    def mocap_quat0(self) -> np.ndarray:
+        """(nmocap, 4) mocap orientations at the start (keyframe 0's, else the bodies' own)."""
+        m = self.mj_model
+        if m.nkey:
+            return m.key_mquat[0].reshape(m.nmocap, 4).copy()
+        return _mocap_field(m, m.body_quat, 4)
+
     def full_qpos(self, q, qpos=None):
         """(..., nq) qpos with actuated joints ``q (..., J)`` and coupled joints following them."""
         import jax.numpy as jnp
@@ -340,6 +363,14 @@ class Hand:
             tendon=tendon,
             spec=spec,
         )
+
+
+def _mocap_field(m: mujoco.MjModel, field: np.ndarray, width: int) -> np.ndarray:
+    """(nmocap, width) a body field of the mocap bodies, in mocap order."""
+    out = np.zeros((m.nmocap, width))
+    bodies = np.flatnonzero(m.body_mocapid >= 0)
+    out[m.body_mocapid[bodies]] = field[bodies]
+    return out
 
 
 def read_spec(source: str | mujoco.MjSpec | None) -> mujoco.MjSpec:

@@ -200,7 +200,16 @@ def _compiled(hand: Hand, config: control.Config, batched: tuple[int, ...] | Non
     def start(model, plan, base):
         data = mjx.make_data(model)
         qpos = hand.full_qpos(plan.points[0, :J], base)
-        data = data.replace(qpos=qpos, ctrl=data.ctrl.at[hand.actuator_ids].set(plan.points[0, :J]))
+        # Keyframe 0's controls (unplanned actuators hold them) and mocap pose, as in C MuJoCo.
+        ctrl = (
+            jnp.asarray(hand.ctrl0, data.ctrl.dtype).at[hand.actuator_ids].set(plan.points[0, :J])
+        )
+        if model.nmocap:
+            data = data.replace(
+                mocap_pos=jnp.asarray(hand.mocap_pos0, data.mocap_pos.dtype),
+                mocap_quat=jnp.asarray(hand.mocap_quat0, data.mocap_quat.dtype),
+            )
+        data = data.replace(qpos=qpos, ctrl=ctrl)
         return data, lspb_jax.realtime_init(plan)
 
     def reference(plan, state, ctrl, mocap0, time):

@@ -435,3 +435,56 @@ def test_object_variants_start_from_the_keyframe():
     start = mjx_hand.objects.batched_model(hand, objects).qpos0
     np.testing.assert_allclose(start[:, 4:7], [[0.0, 0.05, 0.02], [0.01, 0.045, 0.02]], atol=1e-12)
     np.testing.assert_array_equal(start[:, 7:], [[1.0, 0.0, 0.0, 0.0]] * 2)
+
+
+def test_unplanned_actuators_hold_the_keyframe_on_both_backends():
+    """A keyframe's ctrl drives the actuators a plan does not (they were sent to 0): with
+    lf_swing unplanned and held at 0.3 by keyframe 0, the left fingertip stays where MuJoCo's
+    kinematics puts it at that joint angle, on MJX and on C MuJoCo."""
+    text = (
+        open(GRIPPER)
+        .read()
+        .replace(
+            "</mujoco>",
+            '<keyframe><key name="home" qpos="0.3 0 0 0  0 0 0.02 1 0 0 0" ctrl="0.3 0 0 0"/>'
+            "</keyframe></mujoco>",
+        )
+    )
+    hand = mjx_hand.Hand.load(text, actuated_joints=("lf_bend", "rf_swing", "rf_bend"))
+    np.testing.assert_array_equal(hand.ctrl0, [0.3, 0.0, 0.0, 0.0])
+    points = np.array([[[0.0, 0.0, 0.0], [0.2, 0.3, 0.2]]], np.float32)
+    plans = lspb_jax.plan(points, np.full((1, 1), 0.3, np.float32), 20.0)
+    options = dict(ctrl_dt=CTRL_DT, horizon=0.4, stride=STRIDE)
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = hand.qpos0
+    d.qpos[hand.qpos_ids] = points[0, -1]
+    mujoco.mj_kinematics(m, d)
+    expected = d.site_xpos[hand.fingertip_site_ids[0]]  # lf_swing at 0.3, the plan's end
+    for out in (
+        mjx_hand.cpu_rollout(hand, plans, **options),
+        mjx_hand.rollout(hand, plans, **options),
+    ):
+        np.testing.assert_allclose(np.asarray(out.fingertips)[0, -1, 0], expected, atol=2e-3)
+
+
+def test_rollouts_start_at_the_keyframes_mocap_pose():
+    """Keyframe 0's mocap position is where the palm starts (it started at the mocap body's
+    own position, so the weld yanked a hand raised by its keyframe back down)."""
+    spec = mujoco.MjSpec.from_file(mjx_hand.DEFAULT_MODEL)
+    m0 = spec.compile()
+    qpos = m0.qpos0.copy()
+    qpos[2] += 0.01  # the hand's free base, 1 cm higher
+    mpos = m0.body_pos[m0.body_mocapid >= 0].reshape(-1).copy()
+    mpos[2] += 0.01  # and its mocap palm
+    spec.add_key(name="home", qpos=qpos, mpos=mpos, mquat=[1, 0, 0, 0])
+    hand = mjx_hand.Hand.load(spec)
+    np.testing.assert_allclose(hand.mocap_pos0[hand.palm_mocap_id], mpos[:3])
+    task = mjx_hand.default_task(hand)
+    plans = lspb_jax.plan(task.points[None], task.durations[None], task.accels[None])
+    out = mjx_hand.cpu_rollout(hand, plans, ctrl_dt=CTRL_DT, horizon=1.0, stride=STRIDE)
+    np.testing.assert_allclose(np.asarray(out.palm_pos)[0, :, 2], mpos[2], atol=1e-3)
+    time = np.asarray(out.time)
+    arrived = np.argmin(np.abs(time - float(plans.duration[0]) - 0.1))
+    error = np.linalg.norm(np.asarray(out.fingertips)[0, arrived] - task.targets, axis=-1)
+    assert np.all(error < np.asarray(task.residual[1]) + 3e-3), error  # the IK's pose, reached
