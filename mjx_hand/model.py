@@ -331,12 +331,15 @@ class Hand:
         if palm_body is not None:
             (palm,) = _lookup(m, mujoco.mjtObj.mjOBJ_BODY, (palm_body,), "palm body")
         else:
-            mocap = [b for b in range(m.nbody) if m.body_mocapid[b] >= 0]
-            palm = (
-                mocap[0]
-                if len(mocap) == 1
-                else _common_root(m, [int(m.jnt_bodyid[j]) for j in joints])
-            )
+            # The hand's mocap body: one the fingers hang from, or one welded to such a body
+            # (other mocap bodies, such as markers or targets, are not the hand's).
+            mocap = [b for b in _hand_mocap_bodies(m, hand_bodies)]
+            if len(mocap) > 1:
+                names = [name(mujoco.mjtObj.mjOBJ_BODY, b) for b in mocap]
+                raise ValueError(
+                    f"several mocap bodies carry the hand ({names}): pass palm_body=..."
+                )
+            palm = mocap[0] if mocap else _common_root(m, [int(m.jnt_bodyid[j]) for j in joints])
         mocap_id = int(m.body_mocapid[palm]) if m.body_mocapid[palm] >= 0 else None
 
         couplings = _couplings(m, joints)
@@ -363,6 +366,26 @@ class Hand:
             tendon=tendon,
             spec=spec,
         )
+
+
+def _hand_mocap_bodies(m: mujoco.MjModel, hand_bodies: set) -> list[int]:
+    """Mocap bodies that are among ``hand_bodies`` (the actuated joints' bodies and their
+    ancestors) or welded to one of them by an active weld equality."""
+    welded = set()
+    for e in range(m.neq):
+        if m.eq_type[e] != int(mujoco.mjtEq.mjEQ_WELD) or not m.eq_active0[e]:
+            continue
+        ends = []
+        for obj in (int(m.eq_obj1id[e]), int(m.eq_obj2id[e])):
+            if m.eq_objtype[e] == int(mujoco.mjtObj.mjOBJ_SITE) and obj >= 0:
+                obj = int(m.site_bodyid[obj])
+            ends.append(max(obj, 0))  # -1: the world
+        for here, there in (ends, ends[::-1]):
+            if there in hand_bodies:
+                welded.add(here)
+    return [
+        b for b in range(m.nbody) if m.body_mocapid[b] >= 0 and (b in hand_bodies or b in welded)
+    ]
 
 
 def _mocap_field(m: mujoco.MjModel, field: np.ndarray, width: int) -> np.ndarray:

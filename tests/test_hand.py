@@ -488,3 +488,25 @@ def test_rollouts_start_at_the_keyframes_mocap_pose():
     arrived = np.argmin(np.abs(time - float(plans.duration[0]) - 0.1))
     error = np.linalg.norm(np.asarray(out.fingertips)[0, arrived] - task.targets, axis=-1)
     assert np.all(error < np.asarray(task.residual[1]) + 3e-3), error  # the IK's pose, reached
+
+
+def test_a_mocap_marker_is_not_the_palm():
+    """Only a mocap body that carries the hand (the fingers hang from it, or it is welded to
+    their base) is the palm: a marker beside a fixed gripper is not (it became the palm, and
+    lift_height lifted the marker), nor one beside the default hand's welded palm."""
+    marker = '<body name="marker" mocap="true" pos="0.2 0 0.1"><geom type="sphere" size="0.01" contype="0" conaffinity="0"/></body>'
+    gripper = mjx_hand.Hand.load(
+        open(GRIPPER).read().replace("</worldbody>", marker + "</worldbody>")
+    )
+    assert gripper.palm_mocap_id is None
+    assert (
+        mujoco.mj_id2name(gripper.mj_model, mujoco.mjtObj.mjOBJ_BODY, gripper.palm_body_id)
+        == "base"
+    )
+    with pytest.raises(ValueError, match="lift_height needs a hand whose palm is a mocap body"):
+        mjx_hand.cpu_rollout(gripper, closing_plans(), lift_height=0.05)
+    spec = mujoco.MjSpec.from_file(mjx_hand.DEFAULT_MODEL)
+    spec.worldbody.add_body(name="marker", mocap=True, pos=[0.2, 0, 0.1])
+    hand = mjx_hand.Hand.load(spec)
+    assert mujoco.mj_id2name(hand.mj_model, mujoco.mjtObj.mjOBJ_BODY, hand.palm_body_id) == "palm"
+    assert hand.palm_mocap_id == hand.mj_model.body_mocapid[hand.palm_body_id]
