@@ -335,8 +335,11 @@ class _Records:
             a["object_quat"][rows] = frame_qpos[..., o + 3 : o + 7]
         else:
             a["object_quat"][rows, ..., 0] = 1.0
-        contacts = frame_sensors[..., recorder.contacts].reshape(*step.shape, F, CONTACT_SLOTS, 4)
-        a["contact_force"][rows] = contacts[..., 1].sum(-1)  # (found, normal, t1, t2) per slot
+        if recorder.contacts.stop > recorder.contacts.start:  # else no object: zeros
+            contacts = frame_sensors[..., recorder.contacts].reshape(
+                *step.shape, F, CONTACT_SLOTS, 4
+            )
+            a["contact_force"][rows] = contacts[..., 1].sum(-1)  # (found, normal, t1, t2) per slot
         a["tracking_error"][rows] = np.max(np.abs(a["q"][rows] - a["q_ref"][rows]), axis=-1)
         a["effort"][rows] = np.sum(np.square(frame_sensors[..., recorder.actuator_force]), axis=-1)
 
@@ -424,15 +427,16 @@ def _recorder(hand: Hand) -> _Recorder:
             objtype=mujoco.mjtObj.mjOBJ_ACTUATOR,
             objname=name(mujoco.mjtObj.mjOBJ_ACTUATOR, a),
         )
-    for b in hand.fingertip_body_ids:
+    # Contact with the object only (none without an object: zeros, as on MJX).
+    tips = hand.fingertip_body_ids if hand.object_body_id is not None else ()
+    for b in tips:
         sensor = spec.add_sensor(
             type=mujoco.mjtSensor.mjSENS_CONTACT,
             objtype=mujoco.mjtObj.mjOBJ_BODY,
             objname=name(mujoco.mjtObj.mjOBJ_BODY, int(b)),
         )
-        if hand.object_body_id is not None:
-            sensor.reftype = mujoco.mjtObj.mjOBJ_BODY
-            sensor.refname = name(mujoco.mjtObj.mjOBJ_BODY, hand.object_body_id)
+        sensor.reftype = mujoco.mjtObj.mjOBJ_BODY
+        sensor.refname = name(mujoco.mjtObj.mjOBJ_BODY, hand.object_body_id)
         # data = found | force (bits of mjtConDataField), the strongest CONTACT_SLOTS contacts.
         sensor.intprm[0] = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (
             1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE)
@@ -444,7 +448,7 @@ def _recorder(hand: Hand) -> _Recorder:
     fingertips = slice(start, start + 3 * F)
     palm = slice(fingertips.stop, fingertips.stop + 3)
     actuator_force = slice(palm.stop, palm.stop + nu)
-    contacts = slice(actuator_force.stop, actuator_force.stop + 4 * CONTACT_SLOTS * F)
+    contacts = slice(actuator_force.stop, actuator_force.stop + 4 * CONTACT_SLOTS * len(tips))
     if contacts.stop != m.nsensordata:
         raise RuntimeError(
             f"recording sensors take {m.nsensordata - start} values, expected {contacts.stop - start}"

@@ -510,3 +510,24 @@ def test_a_mocap_marker_is_not_the_palm():
     hand = mjx_hand.Hand.load(spec)
     assert mujoco.mj_id2name(hand.mj_model, mujoco.mjtObj.mjOBJ_BODY, hand.palm_body_id) == "palm"
     assert hand.palm_mocap_id == hand.mj_model.body_mocapid[hand.palm_body_id]
+
+
+def test_no_object_no_contact_force_on_c_mujoco():
+    """Without an object the recorded fingertip forces are zero on C MuJoCo, as on MJX (its
+    contact sensors had no reference body and counted the fingertips pressing the floor)."""
+    text = open(GRIPPER).read()
+    start, end = (
+        text.index('<body name="cube"'),
+        text.index("</body>", text.index('<body name="cube"')),
+    )
+    bare = text[:start] + text[end + len("</body>") :]
+    hand = mjx_hand.Hand.load(bare.replace('pos="0 0 0.12"', 'pos="0 0 0.07"'))  # tips on the floor
+    assert hand.object_body_id is None
+    plans = closing_plans()
+    out = mjx_hand.cpu_rollout(hand, plans, ctrl_dt=CTRL_DT, horizon=0.3, stride=STRIDE)
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[hand.qpos_ids] = np.asarray(plans.points)[0, -1]
+    mujoco.mj_forward(m, d)
+    assert d.ncon > 0  # the fingertips do touch the floor there
+    np.testing.assert_array_equal(out.contact_force, 0.0)
