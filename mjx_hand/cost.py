@@ -169,6 +169,8 @@ def grasp_cost(
     window: float | None = None,
     object_shape: int | None = None,
     object_size: ArrayLike | None = None,
+    object_geom_pos: ArrayLike | None = None,
+    object_geom_quat: ArrayLike | None = None,
     reach_scale: float = 0.001,
 ) -> Cost:
     """Grasp cost of rollouts of ``plan``.
@@ -197,6 +199,9 @@ def grasp_cost(
       object_shape: the object geom's ``mjtGeom`` (sphere, box or cylinder)
         and ...
       object_size: ... (..., 3) its ``geom_size`` [m], for ``reach``.
+      object_geom_pos, object_geom_quat: (..., 3) and (..., 4) the geom's pose in
+        the object body's frame (MuJoCo's ``geom_pos``, ``geom_quat``; default the
+        body's origin and axes), for ``reach``.
       reach_scale: the smoothing length of ``reach`` [m].
 
     Raises:
@@ -271,8 +276,16 @@ def grasp_cost(
     else:
         centre = at_arrival(result.object_pos)[..., None, :]  # (..., 1, 3)
         quat = at_arrival(result.object_quat)[..., None, :]
-        local = _rotate_inverse(quat, tips - centre)  # (..., F, 3) in the object's frame
-        size = jnp.broadcast_to(jnp.asarray(object_size), (*plan.duration.shape, 3))
+        local = _rotate_inverse(quat, tips - centre)  # (..., F, 3) in the object body's frame
+        batch = plan.duration.shape
+        if object_geom_pos is not None:  # then in the geom's frame
+            local = (
+                local - jnp.broadcast_to(jnp.asarray(object_geom_pos), (*batch, 3))[..., None, :]
+            )
+        if object_geom_quat is not None:
+            geom_quat = jnp.broadcast_to(jnp.asarray(object_geom_quat), (*batch, 4))
+            local = _rotate_inverse(geom_quat[..., None, :], local)
+        size = jnp.broadcast_to(jnp.asarray(object_size), (*batch, 3))
         gap = signed_distance(local, size[..., None, :], object_shape)
         gap = reach_scale * jax.nn.softplus(gap / reach_scale)
         reach = jnp.mean(saturate(jnp.square(gap), gap_scale), axis=-1)

@@ -407,14 +407,25 @@ class Objective:
                 f"the reach term needs a sphere, box or cylinder object; the object's geom "
                 f"type is {mujoco.mjtGeom(shape).name}: set its weight to 0"
             )
+        m = self.hand.mj_model
         if self.objects is None:
-            size = jnp.broadcast_to(jnp.asarray(self.hand.mj_model.geom_size[geom]), (*batch, 3))
-        else:  # element b * M + m is variant m
+            size = jnp.broadcast_to(jnp.asarray(m.geom_size[geom]), (*batch, 3))
+            pos = jnp.broadcast_to(jnp.asarray(m.geom_pos[geom]), (*batch, 3))
+        else:  # element b * M + m is variant m; a variant scales the geom's offset too
+            scale = np.asarray(self.objects.radius_scale)[:, None]
             size = jnp.tile(
                 jnp.asarray(object_sizes(self.hand, self.objects)),
                 (batch[0] // self.num_variants, 1),
             )
-        return {"object_shape": shape, "object_size": size.astype(jnp.float32)}
+            pos = jnp.tile(
+                jnp.asarray(scale * m.geom_pos[geom]), (batch[0] // self.num_variants, 1)
+            )
+        geometry = {"object_shape": shape, "object_size": size.astype(jnp.float32)}
+        if np.any(m.geom_pos[geom] != 0):
+            geometry["object_geom_pos"] = pos.astype(jnp.float32)
+        if np.any(m.geom_quat[geom] != [1.0, 0.0, 0.0, 0.0]):
+            geometry["object_geom_quat"] = jnp.asarray(m.geom_quat[geom], jnp.float32)
+        return geometry
 
     def _score(self, planned, feasible, out) -> Evaluation:
         """Score rollouts (``B * M`` of them, variant-major within each setting) of ``B`` plans."""

@@ -253,6 +253,53 @@ def _synthetic(rng, B=3, K=40, F=3, J=2):
     return out
 
 
+def test_reach_measures_from_the_geom_not_the_body():
+    """A cylinder lying on its side, offset in its body: fingertips placed on its surface by
+    MuJoCo's own geom pose (geom_xpos, geom_xmat) have the gap of a fingertip on the
+    surface (the gap was measured in the body's frame: 16 mm RMS off)."""
+    spec = mujoco.MjSpec()
+    body = spec.worldbody.add_body(name="thing", pos=[0.01, -0.02, 0.05], quat=[0.9, 0.1, 0.3, 0.2])
+    body.add_freejoint()
+    geom = body.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.02, 0.03, 0], pos=[0.004, 0.0, 0.006],
+        quat=[np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0],
+    )  # fmt: skip
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    angles = np.array([0.3, 2.2, 4.0])
+    on_surface = np.stack([0.02 * np.cos(angles), 0.02 * np.sin(angles), [0.01, -0.02, 0.0]], -1)
+    tips = d.geom_xpos[0] + on_surface @ d.geom_xmat[0].reshape(3, 3).T  # (3, 3) world
+    K = 5
+    frames = lambda x: np.broadcast_to(x, (1, K, *np.shape(x))).copy()  # noqa: E731
+    out = Rollout(
+        time=(np.arange(K) + 1) * 0.1, q=np.zeros((1, K, 1)), qd=np.zeros((1, K, 1)),
+        q_ref=np.zeros((1, K, 1)), fingertips=frames(tips), object_pos=frames(d.xpos[1]),
+        object_quat=frames(d.xquat[1]), palm_pos=np.zeros((1, K, 3)),
+        contact_force=np.zeros((1, K, 3)), tracking_error=np.zeros((1, K)),
+        effort=np.zeros((1, K)), diverged=np.zeros(1, bool),
+    )  # fmt: skip
+    planned = lspb_jax.plan(np.array([[[0.0], [0.1]]]), np.array([[0.3]]), 10.0)
+    options = dict(
+        weights=dict(mjx_hand.DEFAULT_WEIGHTS, reach=1.0), smooth=True, object_shape=CYLINDER,
+        object_size=m.geom_size[0],
+    )  # fmt: skip
+    with x64_enabled():
+        placed = cost_module.grasp_cost(
+            planned, out, tips[None], object_geom_pos=m.geom_pos[0],
+            object_geom_quat=m.geom_quat[0], **options,
+        ).terms["reach"]  # fmt: skip
+        centred = out._replace(  # the same fingertips on a cylinder at the world's origin
+            fingertips=frames(on_surface),
+            object_pos=np.zeros((1, K, 3)),
+            object_quat=frames(np.array([1.0, 0.0, 0.0, 0.0])),
+        )
+        surface = cost_module.grasp_cost(planned, centred, tips[None], **options).terms["reach"]
+        body_frame = cost_module.grasp_cost(planned, out, tips[None], **options).terms["reach"]
+    np.testing.assert_allclose(placed, surface, rtol=1e-9)
+    assert float(body_frame[0]) > 10 * float(surface[0])  # the body's frame is not the geom's
+
+
 @pytest.mark.parametrize("shape", [SPHERE, BOX])
 def test_smooth_terms_gradients_match_float64_central_differences(shape):
     """d total / d (arrival time, fingertips, object position) against central differences."""
