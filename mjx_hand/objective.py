@@ -21,7 +21,8 @@ the rollout ends ``hold`` after ``max_duration``.
 With ``objects`` (``M`` variants, :mod:`mjx_hand.objects`) every setting is
 rolled out on every variant: its cost terms are the means over the variants,
 and ``Evaluation.success`` the fraction of variants still held at the end
-(drift relative to the palm at most ``success_drift``). A batch of ``B``
+(drift relative to the palm at most ``success_drift``; without a lift also
+every fingertip touching the object at the end). A batch of ``B``
 settings is ``B * M`` rollouts. A plan longer than ``max_duration`` is
 flagged (``feasible`` False), as is one with an infeasible joint; their cost
 is ``infeasible_penalty`` with zero gradient, and other elements are
@@ -77,7 +78,8 @@ class Evaluation(NamedTuple):
     """(B,) the rollout diverged (see :func:`mjx_hand.rollout`), on any object variant."""
     success: jax.Array | None = None
     """(B,) fraction of the object variants held at the end (a diverged rollout's variant is not
-    held); 0 where infeasible."""
+    held; without a lift, one not touched by every fingertip at the end is not held either);
+    0 where infeasible."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -445,6 +447,10 @@ class Objective:
             **options,
         )
         held = (~out.diverged) & (cost.drift <= self.success_drift)
+        if not (self.planned_lift or self.lift_height):
+            # No lift: an untouched object does not drift either, so held also means every
+            # fingertip touches it at the end.
+            held = held & jnp.all(out.contact_force[..., -1, :] > 0.0, axis=-1)
 
         def mean(x):  # (B * M,) -> (B,)
             return x if M == 1 else jnp.mean(x.reshape(-1, M), axis=-1)

@@ -141,6 +141,18 @@ def test_an_edited_object_still_rests_on_the_table(hand):
         mjx_hand.Hand.load(object_shape="box")
 
 
+def test_success_without_a_lift_needs_the_fingertips_on_the_object(hand):
+    """No lift: a hand that never closes does not 'hold' the untouched object (its success
+    was 1, since the object did not drift); the default closing does."""
+    task = mjx_hand.default_task(hand)
+    never = mjx_hand.Objective.create(
+        hand, task, backend="mujoco", points=np.repeat(task.points[:1], 3, axis=0)
+    )
+    closes = mjx_hand.Objective.create(hand, task, backend="mujoco")
+    np.testing.assert_array_equal(never(task.durations[None], task.accels[None]).success, [0.0])
+    np.testing.assert_array_equal(closes(task.durations[None], task.accels[None]).success, [1.0])
+
+
 def test_closing_plan_grasps_and_holds(hand, grasp):
     planned, out = grasp
     assert not out.diverged[0]
