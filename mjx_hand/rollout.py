@@ -94,7 +94,9 @@ def rollout(
         with damping ``kv`` get ``ctrl = q_ref + (kv / kp) qd_ref``, so their
         force is ``kp (q_ref - q) + kv (qd_ref - qd)``.
       lift_height: lift the palm (a mocap body) by this much [m] ...
-      lift_start: ... starting at this time [s] (default: when the plan ends) ...
+      lift_start: ... starting at this time [s], the same for every element (default:
+        when the batch's longest plan ends, so a batch's lift can start later than
+        one element's alone; ``Objective`` always passes its own) ...
       lift_duration: ... over this long [s], with a smooth (LSPB) profile.
       remat: rematerialize each recorded frame's ticks in the backward pass
         (``jax.checkpoint``): memory for gradients through long horizons.
