@@ -70,7 +70,9 @@ class Hand:
     dof_ids: np.ndarray
     """(J,) dof address of each actuated joint."""
     joint_ranges: np.ndarray
-    """(J, 2) joint limits [rad] (``-inf, inf`` where unlimited)."""
+    """(J, 2) where each planned joint can be commanded [rad]: its limits (``-inf, inf``
+    where unlimited) narrowed to its position actuator's ``ctrlrange`` where that is
+    limited. The IK keeps within them."""
     fingertip_names: tuple[str, ...]
     """(F,) fingertip sites."""
     fingertip_site_ids: np.ndarray
@@ -286,6 +288,19 @@ class Hand:
 
         for j in joints:
             _check_position_servo(m, joint_of_actuator[j], j)
+        # A position servo (gear 1) cannot command past its ctrlrange: narrow the range to it.
+        for k, j in enumerate(joints):
+            a = joint_of_actuator[j]
+            if m.actuator_ctrllimited[a]:
+                low = max(ranges[k, 0], m.actuator_ctrlrange[a, 0])
+                high = min(ranges[k, 1], m.actuator_ctrlrange[a, 1])
+                if not low <= high:
+                    raise ValueError(
+                        f"actuator {name(mujoco.mjtObj.mjOBJ_ACTUATOR, a)!r}'s ctrlrange "
+                        f"{m.actuator_ctrlrange[a].tolist()} does not overlap joint "
+                        f"{name(mujoco.mjtObj.mjOBJ_JOINT, j)!r}'s range {ranges[k].tolist()}"
+                    )
+                ranges[k] = low, high
 
         tips = _fingertips.find(m, fingertips)
         not_sites = [tip.name for tip in tips if tip.kind != "site"]

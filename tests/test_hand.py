@@ -531,3 +531,32 @@ def test_no_object_no_contact_force_on_c_mujoco():
     mujoco.mj_forward(m, d)
     assert d.ncon > 0  # the fingertips do touch the floor there
     np.testing.assert_array_equal(out.contact_force, 0.0)
+
+
+def test_ik_keeps_within_the_actuators_ctrlrange():
+    """A position servo's ctrlrange narrower than its joint's range bounds the IK (it solved
+    to 1.0 rad where the servo could command at most 0.4, and the servo clipped silently)."""
+    text = (
+        open(GRIPPER)
+        .read()
+        .replace(
+            '<position name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 1.2"/>',
+            '<position name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 0.4"/>',
+        )
+    )
+    hand = mjx_hand.Hand.load(text)
+    np.testing.assert_allclose(hand.joint_ranges[1], [-0.2, 0.4])
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = hand.qpos0
+    d.qpos[hand.qpos_ids] = [0.3, 1.0, 0.3, 1.0]  # lf_bend past its servo's reach
+    mujoco.mj_kinematics(m, d)
+    targets = d.site_xpos[hand.fingertip_site_ids].copy()
+    solved = mjx_hand.solve_ik(hand, targets, backend="mujoco", iterations=200)
+    assert np.asarray(solved.q)[1] <= 0.4 + 1e-9
+    residual = np.asarray(solved.residual)
+    assert residual[0] > 1e-3 and residual[1] < 1e-3  # the left tip cannot get there
+    with pytest.raises(
+        ValueError, match=r"actuator 'm_lf_bend''s ctrlrange \[2.0, 3.0\] does not overlap"
+    ):
+        mjx_hand.Hand.load(text.replace('ctrlrange="-0.2 0.4"', 'ctrlrange="2 3"'))
