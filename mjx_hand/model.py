@@ -411,12 +411,15 @@ def _mocap_field(m: mujoco.MjModel, field: np.ndarray, width: int) -> np.ndarray
     return out
 
 
-def read_spec(source: str | mujoco.MjSpec | None) -> mujoco.MjSpec:
-    """A fresh ``mujoco.MjSpec`` of a path, an MJCF string, a spec (copied) or None (the default)."""
+def read_spec(source: str | os.PathLike | mujoco.MjSpec | None) -> mujoco.MjSpec:
+    """A fresh ``mujoco.MjSpec`` of a path (``str`` or ``os.PathLike``), an MJCF string, a spec
+    (copied) or None (the default)."""
     if source is None:
         return mujoco.MjSpec.from_file(DEFAULT_MODEL)
     if isinstance(source, mujoco.MjSpec):
         return source.copy()
+    if isinstance(source, os.PathLike):
+        source = os.fspath(source)
     if not isinstance(source, str):
         raise ValueError(
             f"source must be a path, an MJCF string or a mujoco.MjSpec; got {type(source).__name__}"

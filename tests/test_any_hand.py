@@ -113,6 +113,14 @@ def test_bare_hands_load_as_shipped():
     np.testing.assert_allclose(-m.actuator_biasprm[leap.actuator_ids[:2], 1], [16.0, 8.0])
 
 
+def test_a_pathlib_path_loads():
+    import pathlib
+
+    hand = mjx_hand.Hand.load(pathlib.Path(ALLEGRO))
+    assert hand.num_joints == 16  # it was refused: "must be a path ...; got PosixPath"
+    assert mjx_hand.scene(pathlib.Path(ALLEGRO)) is not None
+
+
 def test_fingertips_by_name_site_body_or_geom():
     leap = mjx_hand.Hand.load(LEAP, fingertips=("if_ds", "mf_tip", "rf_ds", "th_tip"))
     m = leap.mj_model
