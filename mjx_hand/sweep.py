@@ -54,6 +54,27 @@ class Axis:
     log: bool = True
     """Space the values logarithmically."""
 
+    def __post_init__(self):
+        # NumPy scalars and arrays in, plain floats and tuples of ints out (JSON-able, hashable).
+        where = f"axis {self.name!r}"
+        for field in ("low", "high"):
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+                raise ValueError(f"{where}: {field} = {value!r} must be a real number")
+            object.__setattr__(self, field, float(value))
+        for field in ("points", "joints"):
+            value = getattr(self, field)
+            if value is None:
+                continue
+            items = np.atleast_1d(np.asarray(value))
+            if items.ndim != 1 or not (
+                np.issubdtype(items.dtype, np.integer) or items.size == 0
+            ):
+                raise ValueError(
+                    f"{where}: {field} = {value!r} must be a sequence of integer indices"
+                )
+            object.__setattr__(self, field, tuple(int(i) for i in items))
+
     def values(self, unit: np.ndarray) -> np.ndarray:
         """Map ``unit`` in [0, 1] to the axis range."""
         if self.log:

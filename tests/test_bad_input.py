@@ -111,6 +111,23 @@ def test_rollout_and_sweep_counts_and_physical_options(setup):
     durations[1] = -0.3
     raises(re.escape("durations[1] = -0.3"), mjx_hand.sweep, objective, [axis], num=2,
            **{**base, "durations": durations})  # fmt: skip
+    # NumPy scalars and arrays make the same axis (they failed with a raw TypeError from JSON).
+    n = task.points.shape[0]
+    plain = mjx_hand.Axis("later", 1.0, 2.0, points=tuple(range(1, n)))
+    for numpy_axis in (
+        mjx_hand.Axis("later", np.float32(1.0), np.float64(2.0), points=tuple(np.arange(1, n))),
+        mjx_hand.Axis("later", 1, 2, points=np.arange(1, n)),
+    ):
+        assert numpy_axis == plain
+    swept = mjx_hand.sweep(objective, [numpy_axis], num=2, **base)
+    np.testing.assert_array_equal(
+        swept.total, mjx_hand.sweep(objective, [plain], num=2, **base).total
+    )
+    for kwargs, message in [
+        ({"points": (1.5,)}, "points = (1.5,) must be a sequence of integer indices"),
+        ({"low": "1"}, "low = '1' must be a real number"),
+    ]:
+        raises(re.escape(message), mjx_hand.Axis, "a", **{"low": 1.0, "high": 2.0, **kwargs})
 
 
 def test_objects_tasks_loader_and_ik(setup):
