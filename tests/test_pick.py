@@ -260,7 +260,7 @@ def test_reach_measures_from_the_geom_not_the_body():
     spec = mujoco.MjSpec()
     body = spec.worldbody.add_body(name="thing", pos=[0.01, -0.02, 0.05], quat=[0.9, 0.1, 0.3, 0.2])
     body.add_freejoint()
-    geom = body.add_geom(
+    body.add_geom(
         type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.02, 0.03, 0], pos=[0.004, 0.0, 0.006],
         quat=[np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0],
     )  # fmt: skip
