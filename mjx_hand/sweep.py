@@ -67,9 +67,7 @@ class Axis:
             if value is None:
                 continue
             items = np.atleast_1d(np.asarray(value))
-            if items.ndim != 1 or not (
-                np.issubdtype(items.dtype, np.integer) or items.size == 0
-            ):
+            if items.ndim != 1 or not (np.issubdtype(items.dtype, np.integer) or items.size == 0):
                 raise ValueError(
                     f"{where}: {field} = {value!r} must be a sequence of integer indices"
                 )
