@@ -256,6 +256,11 @@ class Objective:
         costs ``infeasible_penalty``, so a sweep over a range that crosses it keeps going.
         """
         batch = self._check_inputs(durations, accels, points)
+        if not batch and self.objects is not None:  # one setting: as a batch of one
+            points = self.points if points is None else points
+            lift = lambda x: x[None] if hasattr(x, "shape") else np.asarray(x)[None]  # noqa: E731
+            one = self(*(lift(x) for x in (durations, accels, points)))
+            return jax.tree.map(lambda x: x[0], one)
         if self.forward_backend == "mujoco":
             n, J = self.points.shape
             points = self.points if points is None else points

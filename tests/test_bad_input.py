@@ -78,6 +78,14 @@ def test_objective_call_checks_shapes_and_values_and_takes_one_setting(setup):
     assert np.shape(one.cost.total) == () and np.shape(batch.cost.total) == (1,)
     np.testing.assert_array_equal(one.cost.total, batch.cost.total[0])
     np.testing.assert_array_equal(one.success, batch.success[0])
+    # With objects too, on both backends (MJX refused it: "takes one batch dimension").
+    varied = objective.with_objects(mjx_hand.sample_objects(2, 0))
+    one = varied(task.durations, task.accels)
+    np.testing.assert_array_equal(
+        one.cost.total, varied(task.durations[None], task.accels[None]).cost.total[0]
+    )
+    on_mjx = jax.eval_shape(varied.with_backend("mjx"), task.durations, task.accels)  # traced only
+    assert on_mjx.cost.total.shape == () and on_mjx.success.shape == ()
 
 
 def test_rollout_and_sweep_counts_and_physical_options(setup):
