@@ -84,7 +84,9 @@ def time_optimal(
     return _time_optimal(points, vmax, amax, min_duration, newton_steps, repair_steps)
 
 
-def _time_optimal_impl(points, vmax, amax, min_duration, newton_steps, repair_steps):
+def _time_optimal_impl(
+    points, vmax, amax, min_duration, newton_steps, repair_steps, polish_passes=2, polish_steps=20
+):
     ok = jnp.isfinite(vmax) & (vmax > 0) & jnp.isfinite(amax) & (amax > 0)
     ok = ok & jnp.all(jnp.isfinite(points), axis=-2)
     vmax = jnp.where(ok, vmax, 1.0)
@@ -141,6 +143,32 @@ def _time_optimal_impl(points, vmax, amax, min_duration, newton_steps, repair_st
     durations, _ = jax.lax.scan(newton, lower, None, length=newton_steps)
     durations, _ = jax.lax.scan(repair, durations, None, length=repair_steps)
     durations = _velocity_repair(points, durations, accels, vmax)
+    # Newton and the repair can stop short (they cycle, or lengthen both segments around a
+    # shared blend by its whole overlap); shorten each segment in turn to the least
+    # duration that keeps every joint feasible, by bisection between its bound and now.
+    tolerance = (1 + _numerics.TOLERANCE_ULPS * _numerics.eps(durations.dtype)) * vmax[..., None, :]
+
+    def within(durations):
+        planned = plan_arrays(points, durations, accels, None)
+        fast = jnp.abs(planned.linear_velocities) > tolerance
+        return jnp.all(planned.feasible | ~ok, axis=-1) & ~jnp.any(
+            fast & ok[..., None, :], axis=(-2, -1)
+        )
+
+    def shorten(durations, k):
+        def bisect(bounds, _):
+            low, high = bounds
+            middle = 0.5 * (low + high)
+            fits = within(durations.at[..., k].set(middle))
+            return (jnp.where(fits, low, middle), jnp.where(fits, middle, high)), None
+
+        (_, high), _ = jax.lax.scan(
+            bisect, (lower[..., k], durations[..., k]), None, length=polish_steps
+        )
+        return durations.at[..., k].set(high), None
+
+    order = jnp.tile(jnp.arange(n - 1), polish_passes)
+    durations, _ = jax.lax.scan(shorten, durations, order)
     final = plan_arrays(points, durations, accels, None)
     return Timing(durations, accels, ok & final.feasible)
 

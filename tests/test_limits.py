@@ -1,5 +1,6 @@
 """Limits-aware timing: closed forms, peers (ruckig, Robotics Toolbox), tightness, limits."""
 
+
 import jax
 import numpy as np
 import pytest
@@ -69,6 +70,32 @@ def test_via_points_respect_limits_and_are_tight(seed, n):
         p = run(points, shorter, timing.accels)
         ok = np.asarray(p.feasible) & (np.asarray(p.peak_velocity) <= vmax * (1 + 1e-6))
         assert not np.any(np.all(ok, axis=-1)), f"segment {k} could be shorter"
+
+
+@pytest.mark.parametrize("n", [3, 4, 6])
+def test_no_segment_of_a_random_problem_can_be_shortened(x64, n):
+    """Over random problems (limits over decades, some joints at rest), no single segment of
+    time_optimal's timing can be shortened by 0.5% within the limits (before the bisection
+    polish about one problem in five could, by up to 22% of its total time)."""
+    rng = np.random.default_rng(13 + n)
+    B, J = 300, 6
+    points = rng.uniform(-1.5, 1.5, (B, n, J)) * 10.0 ** rng.uniform(-3, 0, (B, 1, J))
+    points = np.where(rng.uniform(size=(B, n, J)) < 0.2, np.roll(points, 1, axis=1), points)
+    vmax, amax = 10 ** rng.uniform(-1, 1, (B, J)), 10 ** rng.uniform(-1, 2, (B, J))
+    timing = jax.jit(lspb_jax.time_optimal)(points, vmax, amax)
+    assert np.all(timing.feasible)
+    run = jax.jit(lspb_jax.plan)
+    limits = jax.jit(lspb_jax.within_limits)
+    ok = limits(
+        run(points, timing.durations, timing.accels), max_velocity=vmax, max_acceleration=amax
+    )
+    assert np.all(ok)
+    for k in range(n - 1):
+        shorter = np.array(timing.durations)
+        shorter[:, k] *= 0.995
+        planned = run(points, shorter, timing.accels)
+        fits = np.all(limits(planned, max_velocity=vmax, max_acceleration=amax), axis=-1)
+        assert not np.any(fits), f"segment {k} of problems {np.flatnonzero(fits)} could be shorter"
 
 
 def test_synchronized_arrival():
