@@ -1,6 +1,5 @@
 """Limits-aware timing: closed forms, peers (ruckig, Robotics Toolbox), tightness, limits."""
 
-
 import jax
 import numpy as np
 import pytest
