@@ -205,8 +205,11 @@ def within_limits(
     """(..., J) bool: the plan is feasible and respects the given limits.
 
     Velocity and acceleration are compared with a relative tolerance of a few
-    ulps; ``position_range`` bounds the via points (which bound the whole
-    trajectory from rest: blends cut corners inward).
+    ulps; ``position_range`` bounds the whole trajectory, each segment's
+    extremes (from rest the via points bound it, since blends cut corners
+    inward; from a moving start it can overshoot them). The eager error names
+    a via point outside the range if there is one, else the time and value of
+    the trajectory's excursion.
 
     Raises:
       ValueError: (eager) invalid limits, and any joint outside its limits,
@@ -236,7 +239,11 @@ def within_limits(
         bounds_shape = jnp.broadcast_shapes(lower.shape, upper.shape, plan.feasible.shape)
         lower, upper = (jnp.broadcast_to(x, bounds_shape)[..., None, :] for x in (lower, upper))
         inside = (plan.points >= lower) & (plan.points <= upper)
-        ok = ok & jnp.all(inside, axis=-2)
+        # The whole trajectory: from a moving start it can overshoot its via points.
+        low_q, high_q, low_t, high_t = _position_extremes(plan)
+        slack = tolerance * jnp.maximum(jnp.maximum(jnp.abs(lower), jnp.abs(upper))[..., 0, :], 1.0)
+        between = (low_q >= lower[..., 0, :] - slack) & (high_q <= upper[..., 0, :] + slack)
+        ok = ok & between
     if _validate.is_concrete(plan, max_velocity, max_acceleration, position_range):
         for what, used, bound, name, unit, per_segment in checks:
             used, bound = np.broadcast_arrays(np.asarray(used), np.asarray(bound))
@@ -258,9 +265,9 @@ def within_limits(
                     f"{_validate.element(name, index)} = {bound[index]:.6g}{_validate.more(bad)}; "
                     "lengthen the durations (lspb_jax.time_optimal gives the shortest that fit)"
                 )
-        if position_range is not None:
+        if position_range is not None and not np.all(np.asarray(between)):
             inside = np.asarray(inside)
-            index = _validate.first_index(~inside)
+            index = _validate.first_index(~inside)  # a via point outside: usually the cause
             if index is not None:
                 lo, hi = np.asarray(lower)[..., 0, :], np.asarray(upper)[..., 0, :]
                 b, j = index[:-2], index[-1]
@@ -269,7 +276,41 @@ def within_limits(
                     f"position_range [{lo[(*b, j)]:.6g}, {hi[(*b, j)]:.6g}] of joint {j}"
                     f"{_validate.more(~inside)}"
                 )
+            between = np.asarray(between)
+            index = _validate.first_index(~between)
+            if index is not None:
+                lo, hi = np.asarray(lower)[..., 0, :], np.asarray(upper)[..., 0, :]
+                under = np.asarray(low_q)[index] < lo[index]
+                q, t = (
+                    np.asarray(x)[index] for x in ((low_q, low_t) if under else (high_q, high_t))
+                )
+                raise ValueError(
+                    f"joint {index[-1]} of plan[{_validate.format_index(index[:-1])}] reaches "
+                    f"{q:.6g} at t = {t:.6g} s, outside position_range [{lo[index]:.6g}, "
+                    f"{hi[index]:.6g}] (between via points: the start's initial_velocity carries "
+                    f"it past them){_validate.more(~between)}"
+                )
     return ok
+
+
+def _position_extremes(plan: Plan):
+    """(lowest, highest, time of the lowest, time of the highest), each (..., J): the extremes
+    of every joint's position over the whole trajectory, segment by segment (each segment's
+    ends and its stationary point, where it has one)."""
+    start, end = plan.segment_start_times, plan.segment_end_times
+    anchor, a = plan.anchor_times, plan.segment_accels
+    p, v = plan.anchor_positions, plan.anchor_velocities
+    turn = anchor + _numerics.safe_divide(-v, a)  # where the velocity is zero (a != 0)
+    times = jnp.stack([start, end, jnp.clip(turn, start, end)], axis=-2)  # (..., S, 3, J)
+    u = times - anchor[..., None, :]
+    q = p[..., None, :] + v[..., None, :] * u + 0.5 * a[..., None, :] * jnp.square(u)
+    q, times = (x.reshape(*x.shape[:-3], -1, x.shape[-1]) for x in (q, times))
+    low, high = jnp.argmin(q, axis=-2), jnp.argmax(q, axis=-2)
+
+    def pick(x, index):
+        return jnp.take_along_axis(x, index[..., None, :], axis=-2)[..., 0, :]
+
+    return pick(q, low), pick(q, high), pick(times, low), pick(times, high)
 
 
 def plan_with_limits(

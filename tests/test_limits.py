@@ -97,6 +97,36 @@ def test_no_segment_of_a_random_problem_can_be_shortened(x64, n):
         assert not np.any(fits), f"segment {k} of problems {np.flatnonzero(fits)} could be shorter"
 
 
+def test_position_range_covers_the_trajectory_from_a_moving_start(x64):
+    """From a moving start the trajectory overshoots its via points; position_range bounds
+    all of it (only the via points were checked: feasible with q down to -0.05 in [-0.01, 1]).
+    The extremes are checked against dense samples of the trajectory."""
+    with pytest.raises(ValueError, match=r"joint 0 of plan\[\] reaches -0.05 at t = 0.05 s"):
+        lspb_jax.plan_with_limits(
+            [[0.0], [0.5], [1.0]], [0.5, 0.5], 5.0, 40.0, position_range=([-0.01], [1.0]),
+            initial_velocity=[-2.0],
+        )  # fmt: skip
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-1, 1, (50, 4, 3))
+    durations = rng.uniform(0.5, 1.0, (50, 3))
+    planned = lspb_jax.plan(points, durations, 30.0, initial_velocity=rng.uniform(-3, 3, (50, 3)))
+    assert np.all(planned.feasible)
+    t = np.linspace(0.0, float(np.max(planned.duration)), 40001)
+    q = np.asarray(jax.vmap(lspb_jax.evaluate, (0, None))(planned, t).q)  # (50, T, 3)
+    low, high = q.min(axis=1), q.max(axis=1)
+    check = jax.jit(lspb_jax.within_limits)
+    assert np.all(check(planned, position_range=(low - 1e-6, high + 1e-6)))
+    span = high - low
+    overshoot = (low < points.min(axis=1) - 1e-3) | (high > points.max(axis=1) + 1e-3)
+    assert np.any(overshoot)  # past the via points somewhere
+    np.testing.assert_array_equal(
+        np.asarray(check(planned, position_range=(low + 1e-3 * span, high + 1e-6))), False
+    )
+    np.testing.assert_array_equal(
+        np.asarray(check(planned, position_range=(low - 1e-6, high - 1e-3 * span))), False
+    )
+
+
 def test_synchronized_arrival():
     points, vmax, amax = via_problem(3, n=4)
     timing = lspb_jax.time_optimal(points, vmax, amax)
