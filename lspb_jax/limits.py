@@ -245,12 +245,21 @@ def within_limits(
         between = (low_q >= lower[..., 0, :] - slack) & (high_q <= upper[..., 0, :] + slack)
         ok = ok & between
     if _validate.is_concrete(plan, max_velocity, max_acceleration, position_range):
+        given = {"max_velocity": max_velocity, "max_acceleration": max_acceleration}
         for what, used, bound, name, unit, per_segment in checks:
             used, bound = np.broadcast_arrays(np.asarray(used), np.asarray(bound))
             bad = used > bound * (1 + tolerance)
             index = _validate.first_index(bad)
             if index is not None:
+                limit = _validate.element(name, _unbroadcast(index, np.shape(given[name])))
                 row = np.abs(np.asarray(per_segment)[(*index[:-1], slice(None), index[-1])])
+                start = abs(float(np.asarray(plan.initial_velocity)[index]))
+                if what == "velocity" and start > row.max():  # the start is the fastest
+                    raise ValueError(
+                        f"joint {index[-1]} of plan[{_validate.format_index(index[:-1])}] starts at "
+                        f"initial_velocity {start:.6g} rad/s, above {limit} = {bound[index]:.6g}"
+                        f"{_validate.more(bad)}: no duration brings the start under the limit"
+                    )
                 segment = int(np.argmax(row))
                 if what == "velocity":  # per linear segment
                     kind, where = "linear segment", f"{segment}->{segment + 1}"
@@ -262,7 +271,7 @@ def within_limits(
                 raise ValueError(
                     f"joint {index[-1]} of plan[{_validate.format_index(index[:-1])}] needs {what} "
                     f"{used[index]:.6g} {unit} ({kind} {where}), above "
-                    f"{_validate.element(name, index)} = {bound[index]:.6g}{_validate.more(bad)}; "
+                    f"{limit} = {bound[index]:.6g}{_validate.more(bad)}; "
                     "lengthen the durations (lspb_jax.time_optimal gives the shortest that fit)"
                 )
         if position_range is not None and not np.all(np.asarray(between)):
@@ -291,6 +300,12 @@ def within_limits(
                     f"it past them){_validate.more(~between)}"
                 )
     return ok
+
+
+def _unbroadcast(index: tuple, shape: tuple) -> tuple:
+    """The index into an argument of ``shape`` of element ``index`` of its broadcast."""
+    index = tuple(index)[len(index) - len(shape) :] if shape else ()
+    return tuple(0 if size == 1 else i for size, i in zip(shape, index, strict=True))
 
 
 def _position_extremes(plan: Plan):
@@ -342,9 +357,7 @@ def plan_with_limits(
     def accel_element(where) -> str:
         # accels[(..., point, j)] is max_acceleration at (..., j), before broadcasting.
         *batch, _, joint = where
-        index = (*batch, joint)[len(batch) + 1 - len(shape) :] if shape else ()
-        index = [0 if size == 1 else i for size, i in zip(shape, index, strict=True)]
-        return _validate.element("max_acceleration", index)
+        return _validate.element("max_acceleration", _unbroadcast((*batch, joint), shape))
 
     try:  # blends at the limit
         planned = _plan(

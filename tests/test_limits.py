@@ -246,6 +246,26 @@ def test_bad_durations_are_not_blamed_on_max_acceleration():
         lspb_jax.plan_with_limits(points, [0.8, 0.8], vmax, [0.5, 20.0])
 
 
+def test_limit_messages_name_the_arguments_elements():
+    """Indices into the limits as given (a scalar limit has none; they were broadcast
+    indices), and an initial velocity over the limit named as such (it was blamed on a
+    segment, with the advice to lengthen the durations)."""
+    planned = lspb_jax.plan(np.array([[[0.0, 0.0], [1.0, 2.0]]] * 2), [[1.0], [1.0]], 20.0)
+    for limit, named in (
+        (1.5, "above max_velocity = 1.5"),
+        ([3.0, 1.5], r"above max_velocity\[1\] = 1.5"),
+        ([[3.0, 3.0], [3.0, 1.5]], r"joint 1 of plan\[1\] .* above max_velocity\[1, 1\] = 1.5"),
+    ):
+        with pytest.raises(ValueError, match=named):
+            lspb_jax.within_limits(planned, max_velocity=limit)
+    moving = lspb_jax.plan([[0.0, 0.0], [1.0, 0.5], [0.0, 1.0]], [1.0, 1.0], 20.0,
+                           initial_velocity=[2.5, 0.0])  # fmt: skip
+    with pytest.raises(
+        ValueError, match=r"starts at initial_velocity 2.5 rad/s, above max_velocity = 2.2"
+    ):
+        lspb_jax.within_limits(moving, max_velocity=2.2)
+
+
 def test_position_range():
     points = np.array([[0.0, 0.0], [1.0, 0.2], [0.0, 0.4]], np.float32)
     planned = lspb_jax.plan(points, [1.5, 1.5], 20.0)
