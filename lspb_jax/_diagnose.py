@@ -78,25 +78,23 @@ def raise_if_infeasible(
         a0, a1 = accels[..., 0, :], accels[..., 1, :]
         d2 = td[..., 0, :] ** 2
         bad = d2 - 2.0 * distance[..., 0, :] * (1 / a0 + 1 / a1) < -tolerance * d2
-        # With equal accelerations the bound is 4|dq|/td^2; otherwise the start
-        # acceleration's bound given the end one.
-        symmetric = 4.0 * distance[..., 0, :] / d2
-        with np.errstate(divide="ignore"):
-            slack = d2 / (2.0 * distance[..., 0, :]) - 1.0 / a1
-            given = np.where(slack > 0, 1.0 / np.where(slack > 0, slack, 1.0), np.inf)
-        use_given = (a0 != a1) & np.isfinite(given)
-        minimum = np.where(use_given, given, symmetric)
-        how = np.where(
-            use_given,
-            " given the end acceleration",
-            np.where(
-                a0 == a1,
-                "",
-                " (the minimum for equal magnitudes; the end one is too small for any start)",
-            ),
-        )
+        d2 = np.broadcast_to(d2, bad.shape)
         index = _validate.first_index(bad)
-        raise InfeasiblePlanError(below(0, minimum, 0, bad, str(how[index])))
+        # Feasible iff 1/a0 + 1/a1 <= td^2 / (2|dq|): one acceleration's bound given the
+        # other's. Blame the one whose bound, given the other, exists; with equal
+        # magnitudes, or where neither alone can be enough, the symmetric bound 4|dq|/td^2.
+        room = float(d2[index] / (2.0 * distance[..., 0, :][index]))
+        start, end = float(a0[index]), float(a1[index])
+        symmetric = 4.0 * distance[..., 0, :] / d2
+        if start != end and room - 1.0 / end > 0:
+            point, minimum, how = 0, 1.0 / (room - 1.0 / end), " given the end acceleration"
+        elif start != end and room - 1.0 / start > 0:
+            point, minimum, how = 1, 1.0 / (room - 1.0 / start), " given the start acceleration"
+        else:
+            point, minimum = 0, float(symmetric[index])
+            how = "" if start == end else " (the minimum for equal magnitudes)"
+        fill = np.full(bad.shape, minimum)
+        raise InfeasiblePlanError(below(point, fill, 0, bad, how))
     for point, segment in ((0, 0), (n - 1, n - 2)):
         d2 = td[..., segment, :] ** 2
         minimum = 2.0 * distance[..., segment, :] / d2

@@ -142,6 +142,16 @@ def test_acceleration_below_single_segment_minimum():
         [[0.5], [3.0]],
     )
     assert bool(lspb_jax.plan([[0.0], [1.0]], [2.0], [[0.6], [3.0]]).feasible[0])
+    # The end acceleration too small for any start (|a1| = 1 < 2|dq|/td^2 = 2 at td = 1): it
+    # is the one named, with its bound given the start (1/a1 <= 1/2 - 1/10: a1 >= 2.5).
+    raises(
+        r"accels\[1, 0\] = 1 is below the minimum 2.5 for segment 0->1 of joint 0 given the start",
+        lspb_jax.plan,
+        [[0.0], [1.0]],
+        [1.0],
+        [[10.0], [1.0]],
+    )
+    assert bool(lspb_jax.plan([[0.0], [1.0]], [1.0], [[10.0], [2.5]]).feasible[0])
     raises(
         re.escape("accel[2] = 0.5 is below the minimum 4 = 4|qf - q0|/tf**2"),
         lspb_jax.lspb,
