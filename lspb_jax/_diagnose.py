@@ -20,12 +20,16 @@ def raise_if_infeasible(
     originals,
     context: str = "",
     accel_element: Callable[[tuple], str] | None = None,
+    joint_minimum: Callable[[tuple], float] | None = None,
 ) -> None:
     """Eager path: explain the first infeasible joint, with its index and bound.
 
     ``accel_element`` names the argument behind ``accels[(..., point, joint)]`` (an
     index of the broadcast accelerations); by default ``accels[...]`` at that index,
-    marked as a broadcast index where the accelerations were broadcast.
+    marked as a broadcast index where the accelerations were broadcast. ``joint_minimum``,
+    where every blend of a joint takes one acceleration (``plan_with_limits``), gives the
+    least such acceleration at which the joint of ``accels[(..., point, joint)]`` fits, for
+    the overlapping-blends message (whose one-blend bounds assume the others stay).
     """
     feasible = np.asarray(result.feasible)
     if feasible.all():
@@ -70,7 +74,8 @@ def raise_if_infeasible(
         raise InfeasiblePlanError(
             f"no single segment from initial_velocity[{_validate.format_index(index)}] = "
             f"{v0[index]:.6g} reaches points[{_validate.format_index(end)}] "
-            f"in durations[{_validate.format_index((*b, 0))}] = {td[(*b, 0, 0)]:.6g} s "
+            f"in {_validate.element('durations', _validate.unbroadcast((*b, 0), originals['durations']))}"
+            f" = {td[(*b, 0, 0)]:.6g} s "
             f"with {accel_element(start)} = {accels[start]:.6g} and {accel_element(end)} = "
             f"{accels[end]:.6g}: raise the accelerations or the duration{note}{count}"
         )
@@ -115,15 +120,26 @@ def raise_if_infeasible(
     message = (
         f"the blends at points {segment} and {segment + 1} overlap on segment {segment}->"
         f"{segment + 1} of joint {j}: they need {needed:.6g} s but "
-        f"{_validate.element('durations', (*b, segment))} = {td[(*b, segment, 0)]:.6g} s "
+        f"{_validate.element('durations', _validate.unbroadcast((*b, segment), originals['durations']))}"
+        f" = {td[(*b, segment, 0)]:.6g} s "
         f"(linear time {linear_times[index]:.6g} s < 0)"
     )
     # Where one end of the segment is an interior blend, its minimum acceleration
     # given the other end's blend is |dv| / (2 (td - reach of the other blend)).
     hints = []
+    if joint_minimum is not None:  # every blend of the joint at one acceleration
+        where = (*b, segment, j)
+        hints.append(
+            f"{accel_element(where)} = {accels[where]:.6g} is below the minimum "
+            f"{joint_minimum(where):.6g} for these durations"
+        )
     for point, other, other_weight in (
-        (segment + 1, segment, 1.0 if segment == 0 else 0.5),
-        (segment, segment + 1, 1.0 if segment + 1 == n - 1 else 0.5),
+        ()
+        if joint_minimum is not None
+        else (
+            (segment + 1, segment, 1.0 if segment == 0 else 0.5),
+            (segment, segment + 1, 1.0 if segment + 1 == n - 1 else 0.5),
+        )
     ):
         if 0 < point < n - 1:
             room = td[(*b, segment, 0)] - other_weight * blend_times[(*b, other, j)]

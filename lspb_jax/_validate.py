@@ -56,6 +56,12 @@ def element(name: str, index: Sequence[int]) -> str:
     return f"{name}[{format_index(index)}]" if len(index) else name
 
 
+def unbroadcast(index: Sequence[int], shape: tuple) -> tuple[int, ...]:
+    """The index into an argument of ``shape`` of element ``index`` of its broadcast."""
+    index = tuple(index)[len(index) - len(shape) :] if shape else ()
+    return tuple(0 if size == 1 else int(i) for size, i in zip(shape, index, strict=True))
+
+
 def first_index(mask: np.ndarray) -> tuple[int, ...] | None:
     """Index of the first True element of a boolean array, in C order."""
     flat = np.flatnonzero(mask)

@@ -251,7 +251,7 @@ def within_limits(
             bad = used > bound * (1 + tolerance)
             index = _validate.first_index(bad)
             if index is not None:
-                limit = _validate.element(name, _unbroadcast(index, np.shape(given[name])))
+                limit = _validate.element(name, _validate.unbroadcast(index, np.shape(given[name])))
                 row = np.abs(np.asarray(per_segment)[(*index[:-1], slice(None), index[-1])])
                 start = abs(float(np.asarray(plan.initial_velocity)[index]))
                 if what == "velocity" and start > row.max():  # the start is the fastest
@@ -300,12 +300,6 @@ def within_limits(
                     f"it past them){_validate.more(~between)}"
                 )
     return ok
-
-
-def _unbroadcast(index: tuple, shape: tuple) -> tuple:
-    """The index into an argument of ``shape`` of element ``index`` of its broadcast."""
-    index = tuple(index)[len(index) - len(shape) :] if shape else ()
-    return tuple(0 if size == 1 else i for size, i in zip(shape, index, strict=True))
 
 
 def _position_extremes(plan: Plan):
@@ -357,22 +351,53 @@ def plan_with_limits(
     def accel_element(where) -> str:
         # accels[(..., point, j)] is max_acceleration at (..., j), before broadcasting.
         *batch, _, joint = where
-        return _validate.element("max_acceleration", _unbroadcast((*batch, joint), shape))
+        return _validate.element("max_acceleration", _validate.unbroadcast((*batch, joint), shape))
+
+    def joint_minimum(where) -> float:
+        # The least max_acceleration of this joint (the others as given) at which its blends
+        # fit: bisection on the feasibility of the jitted plan (feasible for large enough).
+        *batch, _, joint = where
+        flags = jax.jit(lambda a: _plan(points, durations, a[..., None, :], **options).feasible)
+        full = np.array(np.broadcast_to(np.asarray(amax), np.shape(flags(amax))))
+        element = (*batch, joint)
+
+        def fits(value):
+            trial = full.copy()
+            trial[element] = value
+            return bool(np.asarray(flags(jnp.asarray(trial, amax.dtype)))[element])
+
+        low = high = float(full[element])
+        for _ in range(64):
+            high *= 2.0
+            if fits(high):
+                break
+        for _ in range(48):
+            middle = 0.5 * (low + high)
+            low, high = (low, middle) if fits(middle) else (middle, high)
+        return high
 
     try:  # blends at the limit
         planned = _plan(
-            points, durations, amax[..., None, :], accel_element=accel_element, **options
-        )
+            points, durations, amax[..., None, :], accel_element=accel_element,
+            joint_minimum=joint_minimum, **options,
+        )  # fmt: skip
     except InfeasiblePlanError as error:
         raise InfeasiblePlanError(
             f"max_acceleration is too small for these durations (blends at the limit do not fit): {error}"
         ) from None
-    ok = within_limits(
-        planned,
-        max_velocity=max_velocity,
-        max_acceleration=max_acceleration,
-        position_range=position_range,
-    )
+    try:
+        ok = within_limits(
+            planned,
+            max_velocity=max_velocity,
+            max_acceleration=max_acceleration,
+            position_range=position_range,
+        )
+    except ValueError as error:
+        if options.get("exact") in (None, False):
+            raise
+        raise ValueError(
+            f"{error}; indices count the pseudo via points that exact= inserted"
+        ) from None
     return planned._replace(feasible=ok)
 
 

@@ -117,6 +117,7 @@ def _plan(
     exact=None,
     pass_fraction=0.25,
     accel_element=None,
+    joint_minimum=None,
 ) -> Plan:
     """:func:`plan`; ``accel_element`` names the argument behind an infeasible
     ``accels[(..., point, joint)]`` in eager errors (``_diagnose.raise_if_infeasible``)."""
@@ -133,7 +134,9 @@ def _plan(
         context = "; indices count the pseudo via points that exact= inserted"
     result = plan_arrays(points, durations, accels, initial_velocity)
     if _validate.is_concrete(points, durations, accels, initial_velocity):
-        _diagnose.raise_if_infeasible(result, accels, originals, context, accel_element)
+        _diagnose.raise_if_infeasible(
+            result, accels, originals, context, accel_element, joint_minimum
+        )
     return result
 
 

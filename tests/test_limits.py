@@ -1,5 +1,7 @@
 """Limits-aware timing: closed forms, peers (ruckig, Robotics Toolbox), tightness, limits."""
 
+import re
+
 import jax
 import numpy as np
 import pytest
@@ -264,6 +266,37 @@ def test_limit_messages_name_the_arguments_elements():
         ValueError, match=r"starts at initial_velocity 2.5 rad/s, above max_velocity = 2.2"
     ):
         lspb_jax.within_limits(moving, max_velocity=2.2)
+
+
+def test_plan_with_limits_names_the_true_minimum_acceleration():
+    """Overlapping blends under plan_with_limits: every blend of the joint is at
+    max_acceleration, so the minimum named is the joint's threshold (the one-blend bound,
+    3.78, assumed the other blends stay; 3.3 already fits)."""
+    points = np.array([[0.0, 0.0], [1.0, 0.2], [-1.0, 0.4], [0.0, 0.0]])
+    durations = np.ones(3)
+    with pytest.raises(lspb_jax.InfeasiblePlanError) as caught:
+        lspb_jax.plan_with_limits(points, durations, 10.0, [2.5, 10.0])
+    found = re.search(
+        r"max_acceleration\[0\] = 2.5 is below the minimum ([0-9.]+) for these", str(caught.value)
+    )
+    assert found, caught.value
+    minimum = float(found.group(1))
+    for factor, fits in ((1.001, True), (0.999, False)):
+        planned = jax.jit(lspb_jax.plan_with_limits)(
+            points, durations, 10.0, np.array([minimum * factor, 10.0])
+        )
+        assert bool(planned.feasible[0]) == fits, factor
+    with pytest.raises(
+        ValueError, match=r"indices count the pseudo via points that exact= inserted"
+    ):
+        lspb_jax.plan_with_limits(
+            [[0.0], [1.0], [0.9]], [1.0, 1.0], 5.0, 40.0, position_range=([-1.0], [1.0]),
+            exact=True,
+        )  # fmt: skip
+    accels = np.full((4, 2), 10.0)
+    accels[1, 0] = 0.5  # durations (3,) against a batch of two plans: its own index named
+    with pytest.raises(lspb_jax.InfeasiblePlanError, match=r"but durations\[0\] = 1 s"):
+        lspb_jax.plan(np.stack([points, points]), durations, accels)
 
 
 def test_position_range():
