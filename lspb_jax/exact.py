@@ -26,6 +26,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike
 
 
@@ -54,8 +55,22 @@ def exact_via_points(
       ``(points, durations, accels)`` with ``n + 2m`` points for ``m`` exact
       interior points: each becomes ``(pseudo, point, pseudo)``.
     """
-    points, durations = jnp.asarray(points), jnp.asarray(durations)
-    accels = jnp.broadcast_to(jnp.asarray(accels), points.shape)
+    points, durations, accels = (jnp.asarray(x) for x in (points, durations, accels))
+    if points.ndim < 2 or durations.ndim < 1 or durations.shape[-1] != points.shape[-2] - 1:
+        raise ValueError(
+            f"points {points.shape} = (..., n, J) and durations {durations.shape} = (..., n-1) "
+            "do not fit"
+        )
+    try:  # the batch shapes broadcast together, as in lspb_jax.plan
+        batch = np.broadcast_shapes(points.shape[:-2], durations.shape[:-1], accels.shape[:-2])
+        full = (*batch, *points.shape[-2:])
+        points, accels = jnp.broadcast_to(points, full), jnp.broadcast_to(accels, full)
+        durations = jnp.broadcast_to(durations, (*batch, durations.shape[-1]))
+    except ValueError:
+        raise ValueError(
+            f"points {points.shape}, durations {durations.shape}, accels {accels.shape}: batch "
+            "shapes that do not broadcast together"
+        ) from None
     n = points.shape[-2]
     if exact is True:
         exact = (False,) + (True,) * (n - 2) + (False,)

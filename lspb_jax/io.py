@@ -42,7 +42,7 @@ def to_numpy(plan: Plan) -> dict:
 
 def save_plan(plan: Plan, path: str) -> None:
     """Write the plan to ``path`` (``.npz`` or ``.json``), atomically."""
-    table = to_numpy(plan)
+    table = {**to_numpy(plan), "dtype": str(np.asarray(plan.points).dtype)}
     if path.endswith(".npz"):
         payload = {k: (json.dumps(v) if k == "units" else np.asarray(v)) for k, v in table.items()}
         atomic_write(path, lambda f: np.savez(f, **payload), binary=True)
@@ -54,7 +54,9 @@ def save_plan(plan: Plan, path: str) -> None:
 
 
 def load_plan(path: str) -> Plan:
-    """Read a plan written by :func:`save_plan` back into a JAX :class:`Plan`."""
+    """Read a plan written by :func:`save_plan` back into a JAX :class:`Plan`, in the dtype it
+    was saved in (float64 only with ``jax_enable_x64``; files without a dtype field: the
+    arrays' own dtype for ``.npz``, JAX's default float for ``.json``)."""
     if path.endswith(".npz"):
         with np.load(path, allow_pickle=False) as data:
             table = {key: data[key] for key in data.files}
@@ -70,7 +72,12 @@ def load_plan(path: str) -> Plan:
     missing = [name for name in Plan._fields if name not in table]
     if missing:
         raise ValueError(f"{path} lacks the fields {missing}")
-    dtype = jnp.result_type(float)
+    # The saved dtype (float32 or float64), as JAX can hold it: float64 needs jax_enable_x64.
+    saved = table.get("dtype")
+    saved = str(np.asarray(saved).item()) if saved is not None else None
+    if saved is None and path.endswith(".npz"):
+        saved = str(np.asarray(table["points"]).dtype)
+    dtype = jnp.result_type(saved) if saved in ("float32", "float64") else jnp.result_type(float)
     return Plan(
         **{
             name: jnp.asarray(table[name], dtype=bool if name == "feasible" else dtype)

@@ -240,6 +240,20 @@ def test_replan_bad_input():
     np.testing.assert_array_equal(planned.feasible, [True, False])
 
 
+def test_exact_via_points_broadcasts_batches_as_plan_does():
+    """Called directly, batch shapes broadcast (a batch of durations against one set of
+    points raised a concatenate TypeError)."""
+    rng = np.random.default_rng(4)
+    points = rng.uniform(-1, 1, (4, 2)).astype(np.float32)
+    durations = rng.uniform(0.8, 1.2, (3, 3)).astype(np.float32)
+    batched = lspb_jax.exact_via_points(points, durations, 10.0)
+    assert [x.shape for x in batched] == [(3, 8, 2), (3, 7), (3, 8, 2)]
+    for b in range(3):
+        one = lspb_jax.exact_via_points(points, durations[b], 10.0)
+        for got, expected in zip(batched, one, strict=True):
+            np.testing.assert_array_equal(got[b], expected)
+
+
 def test_exact_flags_as_a_list_or_a_tuple():
     """``exact`` given as a list (not hashable) works and matches the tuple; a wrong count
     of flags is refused."""

@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 import reference
@@ -36,6 +37,20 @@ def test_round_trip(tmp_path, suffix):
     assert table["num_segments"] == 9 and table["batch_shape"] == [3]
     units = table["units"] if suffix == ".json" else json.loads(table["units"])
     assert units == {"time": "s", "position": "rad", "velocity": "rad/s", "acceleration": "rad/s^2"}
+
+
+@pytest.mark.parametrize("suffix", [".json", ".npz"])
+def test_a_float32_plan_loads_as_float32_with_x64_on(x64, tmp_path, suffix):
+    """The saved dtype comes back (a float32 plan loaded as float64 with x64 on)."""
+    planned = jax.tree.map(
+        lambda x: x.astype(np.float32) if x.dtype == np.float64 else x, make_plan()
+    )
+    path = str(tmp_path / f"plan{suffix}")
+    lspb_jax.save_plan(planned, path)
+    loaded = lspb_jax.load_plan(path)
+    assert loaded.points.dtype == np.float32 and loaded.durations.dtype == np.float32
+    for name, a, b in zip(planned._fields, planned, loaded, strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 @pytest.mark.parametrize("suffix", [".json", ".npz"])
