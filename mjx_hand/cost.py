@@ -147,6 +147,8 @@ def check_options(**options) -> None:
             _checks.real(name, options[name], above=0.0, unit="m", infinite=True)
     if options.get("diverged_penalty") is not None:
         _checks.real("diverged_penalty", options["diverged_penalty"], at_least=0.0)
+    if "smooth" in options and not isinstance(options["smooth"], (bool, jnp.bool_)):
+        raise ValueError(f"smooth = {options['smooth']!r} must be True or False")
 
 
 def grasp_cost(

@@ -127,6 +127,25 @@ class Objective:
         real("infeasible_penalty", self.infeasible_penalty, at_least=0.0)
         real("success_drift", self.success_drift, above=0.0, unit="m")
         check_weights(self.weights)
+        missing = [name for name in TERMS if name not in self.weights]
+        if missing:
+            raise ValueError(
+                f"weights lacks the terms {missing}: give every term of mjx_hand.TERMS "
+                "(Objective.create fills in the defaults)"
+            )
+        n, J = np.shape(self.points)
+        if J != self.hand.num_joints + int(bool(self.planned_lift)):
+            raise ValueError(
+                f"points has {J} coordinates per via point; the hand plans "
+                f"{self.hand.num_joints}" + (" and the palm's rise" if self.planned_lift else "")
+            )
+        if np.shape(self.targets) != (self.hand.num_fingertips, 3):
+            raise ValueError(
+                f"targets has shape {np.shape(self.targets)}; expected "
+                f"({self.hand.num_fingertips}, 3), one world position per fingertip"
+            )
+        _validate.check_finite("points", np.asarray(self.points))
+        _validate.check_finite("targets", np.asarray(self.targets))
         options = dict(self.cost_options)
         owned = sorted(set(options) & {"arrival_time", "object_shape", "object_size"})
         if owned:

@@ -28,6 +28,12 @@ def raises(match, fn, *args, **kwargs):
         fn(*args, **kwargs)
 
 
+def test_objective_weights_must_name_every_term(setup):
+    hand, task, _ = setup
+    raises(re.escape("weights lacks the terms ['disturbance', 'contact'"), mjx_hand.Objective,
+           hand, task.points, task.targets, 1.05, {"arrival": 1e4}, backend="mujoco")  # fmt: skip
+
+
 @pytest.mark.parametrize(
     "options, message",
     [
@@ -52,6 +58,10 @@ def raises(match, fn, *args, **kwargs):
         ({"cost_options": (("arrival_time", 0.3),)}, "['arrival_time'] are set by the objective"),
         ({"objects": mjx_hand.nominal_objects(0.8)._replace(friction=np.array([-0.1]))},
          "objects.friction[0] = -0.1 must be positive"),
+        ({"smooth": "no"}, "smooth = 'no' must be True or False"),
+        ({"points": np.full((3, 12), np.nan)}, "points[0, 0] = nan is not finite"),
+        ({"targets": np.array([[0.0, 0.0, np.nan]] * 3)}, "targets[0, 2] = nan is not finite"),
+        ({"targets": np.zeros((2, 3))}, "targets has shape (2, 3); expected (3, 3)"),
     ],
 )  # fmt: skip
 def test_objective_options_fail_when_built(setup, options, message):
