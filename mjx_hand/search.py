@@ -132,6 +132,15 @@ def _check_call(space: Space, u=None, what: str = "start", **counts) -> None:
         raise ValueError(
             f"{what} has shape {np.shape(u)}; its last axis must be the space's {space.dims} dims"
         )
+    if u is not None:  # unit coordinates: in [0, 1], every one
+        values = np.asarray(u, np.float64)
+        bad = ~(np.isfinite(values) & (values >= 0.0) & (values <= 1.0))
+        index = _validate.first_index(bad)
+        if index is not None:
+            raise ValueError(
+                f"{_validate.element(what, index)} = {values[index]} must be a unit coordinate "
+                "in [0, 1]"
+            )
 
 
 def _inverse_softplus(y):
@@ -202,6 +211,10 @@ def cross_entropy(
     """CEM on ``logit(u)``: a diagonal Gaussian per seed, refitted to its best ``elite`` fraction
     of each generation of ``population`` samples, ``budget // population`` generations."""
     _check_call(space, start, seeds=seeds, population=population)
+    _checks.real("elite", elite, above=0.0)
+    if elite > 1.0:
+        raise ValueError(f"elite = {elite} must be a fraction in (0, 1]")
+    _checks.real("spread", spread, above=0.0)
     if budget < population:
         raise ValueError(f"budget = {budget} must be at least population = {population}")
     rng = np.random.default_rng([seed, 11])
@@ -293,6 +306,7 @@ def gradient_descent(
     if np.ndim(starts) != 2:
         raise ValueError(f"starts has shape {np.shape(starts)}; expected (S, {space.dims})")
     _check_call(space, starts, "starts", steps=steps)
+    _checks.real("learning_rate", learning_rate, above=0.0)
     if rollouts_per_step is None and forward_seconds is None:
         raise ValueError("rollouts_per_step=None (measured) needs forward_seconds")
     S, D = starts.shape

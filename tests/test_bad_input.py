@@ -196,3 +196,20 @@ def test_search_entry_points(setup):
            None, space, np.zeros(2), 4)  # fmt: skip
     raises(re.escape("steps = 0 must be >= 1"), search.gradient_descent, None, space,
            np.zeros((2, 38)), 0)  # fmt: skip
+    # Starts are unit coordinates, and CEM's and Adam's settings are checked (NaN starts or
+    # spreads ran to NaN bests of inf; elite 0 and learning_rate -1 ran silently).
+    middle = np.full((2, 38), 0.5)
+    for kwargs, message in [
+        ({"start": np.full(38, np.nan)}, "start[0] = nan must be a unit coordinate in [0, 1]"),
+        ({"start": np.full(38, 3.0)}, "start[0] = 3.0 must be a unit coordinate in [0, 1]"),
+        ({"elite": 0.0}, "elite = 0.0 must be > 0.0"),
+        ({"elite": 1.5}, "elite = 1.5 must be a fraction in (0, 1]"),
+        ({"spread": float("nan")}, "spread = nan must be finite"),
+    ]:
+        raises(re.escape(message), search.cross_entropy, evaluate, space, 2, 32, **kwargs)
+    starts = middle.copy()
+    starts[1, 4] = 1.5
+    raises(re.escape("starts[1, 4] = 1.5 must be a unit coordinate in [0, 1]"),
+           search.gradient_descent, None, space, starts, 4)  # fmt: skip
+    raises(re.escape("learning_rate = -1.0 must be > 0.0"), search.gradient_descent, None,
+           space, middle, 4, learning_rate=-1.0)  # fmt: skip
