@@ -44,6 +44,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from lspb_jax import _validate
+from mjx_hand import _checks
 from mjx_hand import fingertips as _fingertips
 from mjx_hand.model import OBJECT_SHAPES, _common_root, compile_spec, read_spec
 
@@ -108,8 +110,19 @@ def scene(
         raise ValueError(f"mount {mount!r} must be one of {MOUNTS}")
     if object is not None and object not in OBJECT_SHAPES:
         raise ValueError(f"object {object!r} must be one of {sorted(OBJECT_SHAPES)} or None")
-    if clearance < 0:
-        raise ValueError(f"clearance {clearance} must be >= 0")
+    _checks.real("clearance", clearance, at_least=0.0, unit="m")
+    _checks.real("object_mass", object_mass, above=0.0, unit="kg")
+    _checks.real("object_friction", object_friction, above=0.0)
+    for name, value, size in (
+        ("palm_normal", palm_normal, 3), ("hand_pos", hand_pos, 3), ("hand_quat", hand_quat, 4),
+    ):  # fmt: skip
+        if value is not None:
+            vector = np.asarray(value, np.float64)
+            if vector.shape != (size,):
+                raise ValueError(f"{name} = {value!r} must have {size} numbers")
+            _validate.check_finite(name, vector)
+            if name != "hand_pos" and not np.linalg.norm(vector) > 0:
+                raise ValueError(f"{name} = {value!r} must not be zero")
     spec = read_spec(hand)
     for kind, names in _NAMES.items():
         for name in names:

@@ -234,6 +234,16 @@ def test_scene_options_and_errors():
     taken = open(ALLEGRO).read().replace('name="palm"', 'name="mount"')
     with pytest.raises(ValueError, match=r"the hand has a body named 'mount'"):
         mjx_hand.scene(taken)
+    for kwargs, message in [  # accepted before, into a scene with a NaN or impossible pose
+        ({"object_friction": -1.0}, r"object_friction = -1.0 must be > 0.0"),
+        ({"object_mass": 0.0}, r"object_mass = 0.0 must be > 0.0 \[kg\]"),
+        ({"clearance": float("nan")}, r"clearance = nan must be finite \[m\]"),
+        ({"palm_normal": (0, 0, float("nan"))}, r"palm_normal\[2\] = nan is not finite"),
+        ({"hand_pos": (0, float("nan"), 0)}, r"hand_pos\[1\] = nan is not finite"),
+        ({"hand_quat": (0, 0, 0, 0)}, r"hand_quat = \(0, 0, 0, 0\) must not be zero"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            mjx_hand.scene(ALLEGRO, **kwargs)
 
 
 def test_scene_of_a_floating_base_and_a_keyframe():
