@@ -146,6 +146,12 @@ def solve_ik(
             f"q_init has shape {np.shape(q_init)}; expected (..., {hand.num_joints}), one angle "
             "per actuated joint"
         )
+    if qpos is not None:
+        nq = hand.mj_model.nq
+        if np.shape(qpos) != (nq,):
+            raise ValueError(f"qpos has shape {np.shape(qpos)}; expected ({nq},), the model's nq")
+        if _validate.is_concrete(qpos):
+            _validate.check_finite("qpos", np.asarray(qpos))
     if backend == "mujoco":
         return _solve_mujoco(hand, targets, frame, q_init, iterations, damping, qpos)
     targets = to_world(hand, targets, frame, qpos)

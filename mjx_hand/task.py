@@ -75,6 +75,11 @@ def default_task(
     centre = d.xpos[hand.object_body_id].copy()
     geom = int(m.body_geomadr[hand.object_body_id])
     radius = float(m.geom_size[geom, 0])  # sphere/cylinder radius, box half-size in x
+    if not press < radius:
+        raise ValueError(
+            f"press = {press} m must be less than the object's radius {radius} m (the targets "
+            "would pass through its centre)"
+        )
     start_q = hand.qpos0[hand.qpos_ids]
     direction = _finger_roots(m, d, hand) - centre
     direction[:, 2] = 0.0
@@ -198,8 +203,7 @@ def pick_task(
         raise ValueError(
             "pick_task lifts the palm, which must be a mocap body (mjx_hand.scene adds one)"
         )
-    if not lift_height > 0:
-        raise ValueError(f"lift_height = {lift_height} must be positive")
+    lift_height = _checks.real("lift_height", lift_height, above=0.0, unit="m")
     durations = _check_durations(durations, 3)
     grasp = default_task(
         hand, press=press, standoff=standoff, durations=tuple(durations[:2]), gap=gap

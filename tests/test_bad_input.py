@@ -176,6 +176,15 @@ def test_objects_tasks_loader_and_ik(setup):
            backend="mujoco")  # fmt: skip
     raises(re.escape("q_init has shape (5,); expected (..., 12)"), mjx_hand.solve_ik, hand,
            task.targets, q_init=np.zeros(5), backend="mujoco")  # fmt: skip
+    nq = hand.mj_model.nq
+    raises(re.escape(f"qpos has shape (5,); expected ({nq},)"), mjx_hand.solve_ik, hand,
+           task.targets, qpos=np.zeros(5), backend="mujoco")  # fmt: skip
+    raises(re.escape("qpos[0] = nan is not finite"), mjx_hand.solve_ik, hand, task.targets,
+           qpos=np.full(nq, np.nan), backend="mujoco")  # fmt: skip
+    raises(re.escape("lift_height = inf must be finite [m]"), mjx_hand.pick_task, hand,
+           lift_height=math.inf)  # fmt: skip
+    raises(re.escape("press = 0.05 m must be less than the object's radius 0.03 m"),
+           mjx_hand.default_task, hand, press=0.05)  # fmt: skip
 
 
 def test_search_entry_points(setup):
