@@ -92,7 +92,7 @@ def test_bad_axes_and_grids_are_named():
         Axis("x", 1, 2, joints=(4,)).check(3, 4)
     with pytest.raises(ValueError, match="log axis needs low > 0"):
         Axis("x", 0, 2).check(3, 4)
-    with pytest.raises(ValueError, match=r"needs finite low < high, got \[2, 1\]"):
+    with pytest.raises(ValueError, match=r"needs finite low < high, got \[2.0, 1.0\]"):
         Axis("x", 2, 1).check(3, 4)
     with pytest.raises(ValueError, match=r"num = 10 is not \(nearest: 9 or 16\)"):
         sample_unit("grid", 10, 2)
