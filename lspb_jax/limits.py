@@ -135,10 +135,12 @@ def _time_optimal_impl(
         return jnp.maximum(lower, durations - slack / slope), None
 
     def repair(durations, _):
+        # Lengthen by twice the overlap (the polish below takes the excess back): by exactly
+        # the overlap it crept up on feasibility and could stop a hair short (1 of 2000
+        # random problems at n = 8 flagged infeasible; none at twice, nor at n = 3-6).
         overlap = jnp.max(-linear_times(durations), axis=-1)
-        return durations + jnp.maximum(overlap, 0.0) * (
-            1.0 + 4 * _numerics.eps(durations.dtype)
-        ), None
+        extra = overlap + 16 * _numerics.eps(durations.dtype) * durations
+        return durations + jnp.where(overlap > 0, overlap + extra, 0.0), None
 
     durations, _ = jax.lax.scan(newton, lower, None, length=newton_steps)
     durations, _ = jax.lax.scan(repair, durations, None, length=repair_steps)
