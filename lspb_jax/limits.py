@@ -85,7 +85,7 @@ def time_optimal(
 
 
 def _time_optimal_impl(
-    points, vmax, amax, min_duration, newton_steps, repair_steps, polish_passes=2, polish_steps=20
+    points, vmax, amax, min_duration, newton_steps, repair_steps, polish_passes=6, polish_steps=20
 ):
     ok = jnp.isfinite(vmax) & (vmax > 0) & jnp.isfinite(amax) & (amax > 0)
     ok = ok & jnp.all(jnp.isfinite(points), axis=-2)
@@ -147,7 +147,8 @@ def _time_optimal_impl(
     durations = _velocity_repair(points, durations, accels, vmax)
     # Newton and the repair can stop short (they cycle, or lengthen both segments around a
     # shared blend by its whole overlap); shorten each segment in turn to the least
-    # duration that keeps every joint feasible, by bisection between its bound and now.
+    # duration that keeps every joint feasible, by bisection between its bound and now, in
+    # passes until none shortens (shortening one can let a neighbour shorten again).
     tolerance = (1 + _numerics.TOLERANCE_ULPS * _numerics.eps(durations.dtype)) * vmax[..., None, :]
 
     def within(durations):
@@ -169,8 +170,19 @@ def _time_optimal_impl(
         )
         return durations.at[..., k].set(high), None
 
-    order = jnp.tile(jnp.arange(n - 1), polish_passes)
-    durations, _ = jax.lax.scan(shorten, durations, order)
+    def polish_pass(state):
+        durations, _, count = state
+        shorter, _ = jax.lax.scan(shorten, durations, jnp.arange(n - 1))
+        return shorter, durations, count + 1
+
+    def changing(state):  # another pass while a segment shortened by 0.01% (at most polish_passes)
+        durations, previous, count = state
+        moved = jnp.any(durations < previous * (1 - 1e-4))
+        return (count < polish_passes) & ((count == 0) | moved)
+
+    durations, _, _ = jax.lax.while_loop(
+        changing, polish_pass, (durations, durations, jnp.zeros((), jnp.int32))
+    )
     final = plan_arrays(points, durations, accels, None)
     return Timing(durations, accels, ok & final.feasible)
 
