@@ -132,7 +132,7 @@ def simulate_and_render(hand, plan, args, timing):
     one = jax.tree.map(lambda x: x[0], plan)
     ticks = control.tick_times(config, np.float32)
     q_ref = np.asarray(lspb_jax.evaluate(one, ticks).q, np.float64)
-    lift = control.lift(ticks.astype(np.float64), config)  # (ticks,) the palm's rise [m]
+    lift = control.lift(ticks.astype(np.float64), config, float(one.duration))  # (ticks,) rise [m]
 
     # Initial state as in mjx_hand.rollout: the model's qpos0, the actuated
     # joints at the plan's first point (coupled joints following), ctrl there too.

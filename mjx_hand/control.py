@@ -39,6 +39,9 @@ class Config(NamedTuple):
     differentiable: bool
     planned_lift: bool = False
     """The plan's last coordinate is the palm's rise [m] (the lift is part of the plan)."""
+    lift_at_plan_end: bool = False
+    """No ``lift_start`` was given: each element's lift starts when its own plan ends
+    (``lift_start`` is then the longest plan's end, which sets the horizon)."""
 
     @property
     def num_frames(self) -> int:
@@ -108,6 +111,7 @@ def make_config(
             "rollout inside jit/grad needs a static horizon (and lift_start when lifting): "
             "pass horizon=... [s]"
         )
+    lift_at_plan_end = lift_start is None and plan_end is not None
     if lift_start is None:
         lift_start = horizon if plan_end is None else plan_end
     if horizon is None:
@@ -126,6 +130,7 @@ def make_config(
         max_speed=float(max_speed),
         differentiable=bool(differentiable),
         planned_lift=bool(planned_lift),
+        lift_at_plan_end=bool(lift_at_plan_end),
     )
 
 
@@ -173,9 +178,11 @@ def smooth_fraction(x):
     return xp.where(x < 0.5, 2.0 * x * x, 1.0 - 2.0 * xp.square(1.0 - x))
 
 
-def lift(time, config: Config):
-    """The palm's rise [m] at ``time`` [s]."""
-    return config.lift_height * smooth_fraction((time - config.lift_start) / config.lift_duration)
+def lift(time, config: Config, plan_end=None):
+    """The palm's rise [m] at ``time`` [s]; ``plan_end``: the element's plan's duration [s],
+    where its lift starts when no ``lift_start`` was given (``config.lift_at_plan_end``)."""
+    start = plan_end if config.lift_at_plan_end and plan_end is not None else config.lift_start
+    return config.lift_height * smooth_fraction((time - start) / config.lift_duration)
 
 
 def _namespace(x):

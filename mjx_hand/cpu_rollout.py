@@ -234,7 +234,11 @@ def open_loop_inputs(
         if config.planned_lift:
             mocap[..., hand.palm_mocap_id, 2] += planned[..., J]
         elif hand.palm_mocap_id is not None and config.lift_height:
-            mocap[..., hand.palm_mocap_id, 2] += control.lift(ticks.astype(np.float64), config)
+            mocap[..., hand.palm_mocap_id, 2] += control.lift(
+                ticks.astype(np.float64)[None],
+                config,
+                np.asarray(plan.duration, np.float64)[:, None],
+            )
         controls[..., m.nu :] = mocap.reshape(B, config.num_ticks, -1)
     if models is None:
         base = np.asarray(hand.qpos0 if qpos is None else qpos, np.float64)[None]

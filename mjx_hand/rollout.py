@@ -94,9 +94,8 @@ def rollout(
         with damping ``kv`` get ``ctrl = q_ref + (kv / kp) qd_ref``, so their
         force is ``kp (q_ref - q) + kv (qd_ref - qd)``.
       lift_height: lift the palm (a mocap body) by this much [m] ...
-      lift_start: ... starting at this time [s], the same for every element (default:
-        when the batch's longest plan ends, so a batch's lift can start later than
-        one element's alone; ``Objective`` always passes its own) ...
+      lift_start: ... starting at this time [s] (default: when each element's own
+        plan ends; the horizon then fits the longest) ...
       lift_duration: ... over this long [s], with a smooth (LSPB) profile.
       remat: rematerialize each recorded frame's ticks in the backward pass
         (``jax.checkpoint``): memory for gradients through long horizons.
@@ -222,7 +221,7 @@ def _compiled(hand: Hand, config: control.Config, batched: tuple[int, ...] | Non
         if config.planned_lift:
             mocap = mocap0.at[palm_mocap, 2].add(sample.q[J])
         elif palm_mocap is not None and config.lift_height:
-            mocap = mocap0.at[palm_mocap, 2].add(control.lift(time, config))
+            mocap = mocap0.at[palm_mocap, 2].add(control.lift(time, config, plan.duration))
         else:
             mocap = mocap0
         return ctrl, mocap, state, q_ref

@@ -358,3 +358,24 @@ def test_ik_jacobian_matches_central_differences(hand, tendon):
     ]
     np.testing.assert_allclose(np.asarray(tips), positions(q), atol=1e-6)
     np.testing.assert_allclose(np.asarray(jac), np.stack(columns, axis=-1), atol=2e-5)
+
+
+def test_each_elements_lift_starts_when_its_own_plan_ends(hand):
+    """Without lift_start, a batch's lift starts at each plan's own end (it started at the
+    longest plan's end for every element, so a slower neighbour delayed a plan's lift)."""
+    task = mjx_hand.default_task(hand)
+    slow = 2.0 * task.durations
+    plans = lspb_jax.plan(
+        np.stack([task.points] * 2), np.stack([task.durations, slow]), task.accels
+    )
+    options = dict(ctrl_dt=CTRL_DT, stride=STRIDE, lift_height=0.06, lift_duration=0.3)
+    both = mjx_hand.cpu_rollout(hand, plans, **options)
+    alone = mjx_hand.cpu_rollout(hand, jax.tree.map(lambda x: x[:1], plans), **options)
+    frames = alone.time.shape[0]
+    np.testing.assert_allclose(both.palm_pos[0, :frames], alone.palm_pos[0], atol=1e-12)
+    rise = both.palm_pos[:, :, 2] - both.palm_pos[:, :1, 2]
+    ends = np.asarray(plans.duration)
+    for b in range(2):
+        before = both.time <= ends[b] + 1e-9
+        np.testing.assert_allclose(rise[b, before], 0.0, atol=1e-12)  # still until its end
+        assert np.all(rise[b, both.time > ends[b] + 0.3 + 1e-9] > 0.06 - 1e-9)  # then up
