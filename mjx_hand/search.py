@@ -65,7 +65,10 @@ class Space(NamedTuple):
         return len(self.durations) + self.points.size
 
     def decode(self, u):
-        """(..., D) unit coordinates -> (durations (..., n-1), accels (..., n, J))."""
+        """(..., D) unit coordinates -> (durations (..., n-1), accels (..., n, J)).
+
+        Coordinates outside [0, 1] are outside the box: they decode to NaN (flagged, not
+        raised, so it works under jit); the search methods refuse such starts."""
         u = jnp.asarray(u)
         if u.shape[-1:] != (self.dims,):  # static, so checked under jit too
             raise ValueError(f"u has shape {u.shape}; its last axis must be the {self.dims} dims")
