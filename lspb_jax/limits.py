@@ -237,12 +237,12 @@ def within_limits(
     if max_velocity is not None:
         vmax = _limit(max_velocity, "max_velocity", dtype, joints)
         used, vmax = jnp.broadcast_arrays(plan.peak_velocity, vmax)
-        ok = ok & (used <= vmax * (1 + tolerance))
+        ok = jnp.logical_and(*jnp.broadcast_arrays(ok, used <= vmax * (1 + tolerance)))
         checks.append(("velocity", used, vmax, "max_velocity", "rad/s", plan.linear_velocities))
     if max_acceleration is not None:
         amax = _limit(max_acceleration, "max_acceleration", dtype, joints)
         used, amax = jnp.broadcast_arrays(plan.peak_accel, amax)
-        ok = ok & (used <= amax * (1 + tolerance))
+        ok = jnp.logical_and(*jnp.broadcast_arrays(ok, used <= amax * (1 + tolerance)))
         checks.append(
             ("acceleration", used, amax, "max_acceleration", "rad/s^2", plan.segment_accels)
         )
@@ -252,12 +252,15 @@ def within_limits(
         )
         bounds_shape = jnp.broadcast_shapes(lower.shape, upper.shape, plan.feasible.shape)
         lower, upper = (jnp.broadcast_to(x, bounds_shape)[..., None, :] for x in (lower, upper))
-        inside = (plan.points >= lower) & (plan.points <= upper)
+        points, lower, upper = jnp.broadcast_arrays(plan.points, lower, upper)
+        inside = (points >= lower) & (points <= upper)
         # The whole trajectory: from a moving start it can overshoot its via points.
-        low_q, high_q, low_t, high_t = _position_extremes(plan)
-        slack = tolerance * jnp.maximum(jnp.maximum(jnp.abs(lower), jnp.abs(upper))[..., 0, :], 1.0)
-        between = (low_q >= lower[..., 0, :] - slack) & (high_q <= upper[..., 0, :] + slack)
-        ok = ok & between
+        low, high = lower[..., 0, :], upper[..., 0, :]  # each bound with its own margin
+        low_q, high_q, low_t, high_t = jnp.broadcast_arrays(*_position_extremes(plan), low)[:4]
+        between = (low_q >= low - tolerance * jnp.maximum(jnp.abs(low), 1.0)) & (
+            high_q <= high + tolerance * jnp.maximum(jnp.abs(high), 1.0)
+        )
+        ok = jnp.logical_and(*jnp.broadcast_arrays(ok, between))
     if _validate.is_concrete(plan, max_velocity, max_acceleration, position_range):
         given = {"max_velocity": max_velocity, "max_acceleration": max_acceleration}
         for what, used, bound, name, unit, per_segment in checks:
@@ -266,11 +269,13 @@ def within_limits(
             index = _validate.first_index(bad)
             if index is not None:
                 limit = _validate.element(name, _validate.unbroadcast(index, np.shape(given[name])))
-                row = np.abs(np.asarray(per_segment)[(*index[:-1], slice(None), index[-1])])
-                start = abs(float(np.asarray(plan.initial_velocity)[index]))
+                # The plan's own element (limits may have more batch axes than the plan).
+                own = (*_validate.unbroadcast(index[:-1], plan.batch_shape), index[-1])
+                row = np.abs(np.asarray(per_segment)[(*own[:-1], slice(None), own[-1])])
+                start = abs(float(np.asarray(plan.initial_velocity)[own]))
                 if what == "velocity" and start > row.max():  # the start is the fastest
                     raise ValueError(
-                        f"joint {index[-1]} of plan[{_validate.format_index(index[:-1])}] starts at "
+                        f"joint {index[-1]} of plan[{_validate.format_index(own[:-1])}] starts at "
                         f"initial_velocity {start:.6g} rad/s, above {limit} = {bound[index]:.6g}"
                         f"{_validate.more(bad)}: no duration brings the start under the limit"
                     )
@@ -283,7 +288,7 @@ def within_limits(
                         segment // 2 if segment % 2 == 0 else f"{segment // 2}->{segment // 2 + 1}"
                     )
                 raise ValueError(
-                    f"joint {index[-1]} of plan[{_validate.format_index(index[:-1])}] needs {what} "
+                    f"joint {index[-1]} of plan[{_validate.format_index(own[:-1])}] needs {what} "
                     f"{used[index]:.6g} {unit} ({kind} {where}), above "
                     f"{limit} = {bound[index]:.6g}{_validate.more(bad)}; "
                     "lengthen the durations (lspb_jax.time_optimal gives the shortest that fit)"
@@ -294,8 +299,9 @@ def within_limits(
             if index is not None:
                 lo, hi = np.asarray(lower)[..., 0, :], np.asarray(upper)[..., 0, :]
                 b, j = index[:-2], index[-1]
+                own = (*_validate.unbroadcast(b, plan.batch_shape), *index[-2:])
                 raise ValueError(
-                    f"{_validate.element('points', index)} = {np.asarray(plan.points)[index]:.6g} is outside "
+                    f"{_validate.element('points', own)} = {np.asarray(points)[index]:.6g} is outside "
                     f"position_range [{lo[(*b, j)]:.6g}, {hi[(*b, j)]:.6g}] of joint {j}"
                     f"{_validate.more(~inside)}"
                 )
@@ -303,12 +309,13 @@ def within_limits(
             index = _validate.first_index(~between)
             if index is not None:
                 lo, hi = np.asarray(lower)[..., 0, :], np.asarray(upper)[..., 0, :]
+                own = (*_validate.unbroadcast(index[:-1], plan.batch_shape), index[-1])
                 under = np.asarray(low_q)[index] < lo[index]
                 q, t = (
                     np.asarray(x)[index] for x in ((low_q, low_t) if under else (high_q, high_t))
                 )
                 raise ValueError(
-                    f"joint {index[-1]} of plan[{_validate.format_index(index[:-1])}] reaches "
+                    f"joint {index[-1]} of plan[{_validate.format_index(own[:-1])}] reaches "
                     f"{q:.6g} at t = {t:.6g} s, outside position_range [{lo[index]:.6g}, "
                     f"{hi[index]:.6g}] (between via points: the start's initial_velocity carries "
                     f"it past them){_validate.more(~between)}"

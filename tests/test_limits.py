@@ -299,6 +299,22 @@ def test_plan_with_limits_names_the_true_minimum_acceleration():
         lspb_jax.plan(np.stack([points, points]), durations, accels)
 
 
+def test_limits_with_one_loose_side_and_more_batch_axes_than_the_plan():
+    """A far bound on one side gives the other no slack (their shared margin, 16 ulps of the
+    larger, let a 1.89 peak pass an upper bound of 1 beside a lower bound of -1e6), and
+    limits with more batch axes than the plan are reported per plan (an IndexError)."""
+    planned = lspb_jax.plan([[0.0], [2.0], [0.0]], [1.0, 1.0], 20.0)
+    assert not np.any(
+        jax.jit(lspb_jax.within_limits)(planned, position_range=(np.float32(-1e6), np.float32(1.0)))
+    )
+    with pytest.raises(ValueError, match=r"points\[1, 0\] = 2 is outside position_range"):
+        lspb_jax.within_limits(planned, position_range=(-1e6, 1.0))
+    with pytest.raises(
+        ValueError, match=r"joint 0 of plan\[\] needs velocity .* above max_velocity\[1, 0\] = 0.5"
+    ):
+        lspb_jax.within_limits(planned, max_velocity=np.array([[5.0], [0.5]]))
+
+
 def test_position_range():
     points = np.array([[0.0, 0.0], [1.0, 0.2], [0.0, 0.4]], np.float32)
     planned = lspb_jax.plan(points, [1.5, 1.5], 20.0)
