@@ -139,8 +139,8 @@ def _time_optimal_impl(
         # the overlap it crept up on feasibility and could stop a hair short (1 of 2000
         # random problems at n = 8 flagged infeasible; none at twice, nor at n = 3-6).
         overlap = jnp.max(-linear_times(durations), axis=-1)
-        extra = overlap + 16 * _numerics.eps(durations.dtype) * durations
-        return durations + jnp.where(overlap > 0, overlap + extra, 0.0), None
+        step = 2.0 * overlap + 16 * _numerics.eps(durations.dtype) * durations
+        return durations + jnp.where(overlap > 0, step, 0.0), None
 
     durations, _ = jax.lax.scan(newton, lower, None, length=newton_steps)
     durations, _ = jax.lax.scan(repair, durations, None, length=repair_steps)
@@ -171,17 +171,18 @@ def _time_optimal_impl(
         return durations.at[..., k].set(high), None
 
     def polish_pass(state):
-        durations, _, count = state
+        # Each element takes passes while one of its segments shortened by 0.01% (at most
+        # polish_passes), on its own: the rest of the batch does not change its result.
+        durations, active, count = state
         shorter, _ = jax.lax.scan(shorten, durations, jnp.arange(n - 1))
-        return shorter, durations, count + 1
-
-    def changing(state):  # another pass while a segment shortened by 0.01% (at most polish_passes)
-        durations, previous, count = state
-        moved = jnp.any(durations < previous * (1 - 1e-4))
-        return (count < polish_passes) & ((count == 0) | moved)
+        shorter = jnp.where(active[..., None], shorter, durations)
+        moved = jnp.any(shorter < durations * (1 - 1e-4), axis=-1)
+        return shorter, active & moved & (count + 1 < polish_passes), count + 1
 
     durations, _, _ = jax.lax.while_loop(
-        changing, polish_pass, (durations, durations, jnp.zeros((), jnp.int32))
+        lambda state: jnp.any(state[1]),
+        polish_pass,
+        (durations, jnp.ones(durations.shape[:-1], bool), jnp.zeros((), jnp.int32)),
     )
     final = plan_arrays(points, durations, accels, None)
     return Timing(durations, accels, ok & final.feasible)

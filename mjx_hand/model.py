@@ -128,18 +128,12 @@ class Hand:
     @property
     def mocap_pos0(self) -> np.ndarray:
         """(nmocap, 3) mocap positions at the start (keyframe 0's, else the bodies' own)."""
-        m = self.mj_model
-        if m.nkey:
-            return m.key_mpos[0].reshape(m.nmocap, 3).copy()
-        return _mocap_field(m, m.body_pos, 3)
+        return _mocap_start(self.mj_model, "pos")
 
     @property
     def mocap_quat0(self) -> np.ndarray:
         """(nmocap, 4) mocap orientations at the start (keyframe 0's, else the bodies' own)."""
-        m = self.mj_model
-        if m.nkey:
-            return m.key_mquat[0].reshape(m.nmocap, 4).copy()
-        return _mocap_field(m, m.body_quat, 4)
+        return _mocap_start(self.mj_model, "quat")
 
     def full_qpos(self, q, qpos=None):
         """(..., nq) qpos with actuated joints ``q (..., J)`` and coupled joints following them."""
@@ -403,11 +397,15 @@ def _hand_mocap_bodies(m: mujoco.MjModel, hand_bodies: set) -> list[int]:
     ]
 
 
-def _mocap_field(m: mujoco.MjModel, field: np.ndarray, width: int) -> np.ndarray:
-    """(nmocap, width) a body field of the mocap bodies, in mocap order."""
+def _mocap_start(m: mujoco.MjModel, kind: str) -> np.ndarray:
+    """(nmocap, 3 or 4) the mocap bodies' start ``pos`` or ``quat``, in mocap order:
+    keyframe 0's (``key_mpos``, ``key_mquat``) if the model has one, else the bodies' own."""
+    width = 3 if kind == "pos" else 4
+    if m.nkey:
+        return getattr(m, f"key_m{kind}")[0].reshape(m.nmocap, width).copy()
     out = np.zeros((m.nmocap, width))
     bodies = np.flatnonzero(m.body_mocapid >= 0)
-    out[m.body_mocapid[bodies]] = field[bodies]
+    out[m.body_mocapid[bodies]] = getattr(m, f"body_{kind}")[bodies]
     return out
 
 

@@ -147,7 +147,14 @@ class Objective:
         _validate.check_finite("points", np.asarray(self.points))
         _validate.check_finite("targets", np.asarray(self.targets))
         options = dict(self.cost_options)
-        owned = sorted(set(options) & {"arrival_time", "object_shape", "object_size"})
+        owned = {
+            "arrival_time",
+            "object_shape",
+            "object_size",
+            "object_geom_pos",
+            "object_geom_quat",
+        }
+        owned = sorted(set(options) & owned)
         if owned:
             raise ValueError(f"cost_options {owned} are set by the objective itself")
         check_options(**options)
@@ -275,7 +282,8 @@ class Objective:
         costs ``infeasible_penalty``, so a sweep over a range that crosses it keeps going.
         """
         batch = self._check_inputs(durations, accels, points)
-        if not batch and self.objects is not None:  # one setting: as a batch of one
+        if not batch and (self.objects is not None or self.forward_backend == "mujoco"):
+            # One setting: as a batch of one (objects and C MuJoCo take one batch axis).
             points = self.points if points is None else points
             lift = lambda x: x[None] if hasattr(x, "shape") else np.asarray(x)[None]  # noqa: E731
             one = self(*(lift(x) for x in (durations, accels, points)))
@@ -287,10 +295,6 @@ class Objective:
                 np.broadcast_to(np.asarray(x), (*batch, *tail))
                 for x, tail in ((durations, (n - 1,)), (accels, (n, J)), (points, (n, J)))
             )
-            if not batch:  # one setting: as a batch of one
-                return jax.tree.map(
-                    lambda x: x[0], self(durations[None], accels[None], points[None])
-                )
             return self._evaluate_cpu(durations, accels, points)
         durations = jnp.asarray(durations)
         if points is None:

@@ -56,6 +56,8 @@ def test_objective_weights_must_name_every_term(setup):
         ({"hold_scale": -0.02}, "hold_scale = -0.02 must be > 0.0 [m]"),
         ({"ctrl_dtt": 0.02}, "unknown options ['ctrl_dtt']: neither Objective fields"),
         ({"cost_options": (("arrival_time", 0.3),)}, "['arrival_time'] are set by the objective"),
+        ({"cost_options": (("object_geom_pos", (0, 0, 0)),)},
+         "['object_geom_pos'] are set by the objective"),
         ({"objects": mjx_hand.nominal_objects(0.8)._replace(friction=np.array([-0.1]))},
          "objects.friction[0] = -0.1 must be positive"),
         ({"smooth": "no"}, "smooth = 'no' must be True or False"),

@@ -129,6 +129,25 @@ def test_position_range_covers_the_trajectory_from_a_moving_start(x64):
     )
 
 
+def test_time_optimal_elements_do_not_depend_on_their_batch(x64):
+    """The first half of a batch gets the same timing, bit for bit, beside two different
+    second halves: each element's polish passes stop on its own (12 random batches of the
+    batch-wide count showed no difference either; the extra passes move converged elements
+    by less than its 0.01% threshold, if at all)."""
+    rng = np.random.default_rng(19)
+    B, n, J = 200, 6, 6
+
+    def problems(count):
+        points = rng.uniform(-1.5, 1.5, (count, n, J)) * 10.0 ** rng.uniform(-3, 0, (count, 1, J))
+        return points, 10 ** rng.uniform(-1, 1, (count, J)), 10 ** rng.uniform(-1, 2, (count, J))
+
+    first, second, third = problems(B // 2), problems(B // 2), problems(B // 2)
+    run = jax.jit(lspb_jax.time_optimal)
+    one = run(*(np.concatenate([a, b]) for a, b in zip(first, second, strict=True)))
+    two = run(*(np.concatenate([a, b]) for a, b in zip(first, third, strict=True)))
+    np.testing.assert_array_equal(one.durations[: B // 2], two.durations[: B // 2])
+
+
 def test_synchronized_arrival():
     points, vmax, amax = via_problem(3, n=4)
     timing = lspb_jax.time_optimal(points, vmax, amax)
