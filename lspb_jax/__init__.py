@@ -4,12 +4,14 @@ Linear segments with parabolic blends (Craig, *Introduction to Robotics*,
 ch. 7): single segments, Craig's via-point method, evaluation at any time, a
 real-time reference generator, and a feasibility-preserving parametrization
 for gradient-based tuning. Everything is a pure function over pytrees and
-works under ``jax.jit``, ``jax.vmap`` and ``jax.grad``.
+works under ``jax.jit``, ``jax.vmap`` and ``jax.grad``. :func:`plan_numpy` and
+:func:`evaluate_numpy` run the same arithmetic in NumPy, for forward work where a
+compile would cost more than the plans.
 """
 
 from lspb_jax import realtime, reparam
 from lspb_jax._diagnose import InfeasiblePlanError
-from lspb_jax.evaluate import evaluate
+from lspb_jax.evaluate import evaluate, evaluate_numpy
 from lspb_jax.exact import exact_via_points
 from lspb_jax.io import load_plan, save_plan
 from lspb_jax.limits import Timing, plan_with_limits, time_optimal, within_limits
@@ -26,7 +28,7 @@ from lspb_jax.reparam import (
 )
 from lspb_jax.sample import Sample
 from lspb_jax.segment import blend_time, lspb, min_accel
-from lspb_jax.via import Plan, plan, plan_checked
+from lspb_jax.via import Plan, plan, plan_checked, plan_numpy
 
 __all__ = [
     "InfeasiblePlanError",
@@ -41,12 +43,14 @@ __all__ = [
     "durations_from_params",
     "durations_to_params",
     "evaluate",
+    "evaluate_numpy",
     "exact_via_points",
     "load_plan",
     "lspb",
     "min_accel",
     "plan",
     "plan_checked",
+    "plan_numpy",
     "plan_with_limits",
     "realtime",
     "realtime_init",

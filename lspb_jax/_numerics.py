@@ -4,11 +4,17 @@ Each shim is a "double where": the unsafe operation is evaluated only on a safe
 stand-in value, so neither its value nor its derivative can be inf or NaN on
 the branch that is thrown away (a plain ``jnp.where`` still differentiates the
 discarded branch and multiplies its NaN by zero, which gives NaN).
+
+The planner's array code is written once for two array modules: ``jax.numpy``
+(under ``jax.jit``, with gradients) and NumPy (:func:`lspb_jax.plan_numpy`,
+no compile). :func:`namespace` picks the module from the arguments.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 # Feasibility is decided with this many units of float rounding, relative to the
@@ -23,6 +29,11 @@ def eps(dtype) -> float:
     return float(jnp.finfo(dtype).eps)
 
 
+def namespace(*arrays):
+    """``jax.numpy`` if any argument is a JAX array or tracer, else NumPy."""
+    return jnp if any(isinstance(x, jax.Array) for x in arrays) else np
+
+
 def safe_sqrt(x: Array) -> Array:
     """sqrt(max(x, 0)) with a zero (not infinite) derivative at x <= 0.
 
@@ -31,13 +42,15 @@ def safe_sqrt(x: Array) -> Array:
     trajectory sample (a blend length at the minimum acceleration), so a zero
     derivative there keeps gradients finite without changing them elsewhere.
     """
+    xp = namespace(x)
     positive = x > 0
     # Safe stand-in 1.0: sqrt and its derivative are finite there.
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+    return xp.where(positive, xp.sqrt(xp.where(positive, x, 1.0)), 0.0)
 
 
 def safe_divide(num: Array, den: Array) -> Array:
     """num / den, and 0 where den == 0 (with a finite derivative there)."""
+    xp = namespace(num, den)
     nonzero = den != 0
     # Safe stand-in 1.0 for the denominator: no inf/NaN in value or derivative.
-    return jnp.where(nonzero, num / jnp.where(nonzero, den, 1.0), 0.0)
+    return xp.where(nonzero, num / xp.where(nonzero, den, 1.0), 0.0)

@@ -22,11 +22,10 @@ reference and the path on every other backend.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from lspb_jax import _validate, evaluate_kernel
+from lspb_jax import _numerics, _validate, evaluate_kernel
 from lspb_jax.sample import Sample
 from lspb_jax.types import Plan
 
@@ -86,10 +85,11 @@ def _evaluate_on_grid_jvp(primals, tangents):
     return _evaluate_on_grid(*primals), tangents_out
 
 
-@jax.jit
-def select_chain(plan: Plan, t: jax.Array) -> Sample:
+def _select_chain(plan: Plan, t) -> Sample:
     """The pure-JAX path (the reference, and the path off CUDA): ``t`` as :func:`evaluate`
-    reshapes it, ``(..., T)`` with as many leading dimensions as the plan's batch."""
+    reshapes it, ``(..., T)`` with as many leading dimensions as the plan's batch. In NumPy
+    when the plan and ``t`` are NumPy arrays (:func:`evaluate_numpy`)."""
+    xp = _numerics.namespace(t, *plan)
     t = t[..., :, None]  # (..., T, 1)
 
     def segment(x: jax.Array, s: int) -> jax.Array:
@@ -97,23 +97,52 @@ def select_chain(plan: Plan, t: jax.Array) -> Sample:
 
     # Select the active segment's coefficients (a chain of selects: the later
     # segment wins), then evaluate one quadratic per sample.
-    shape = jnp.broadcast_shapes(t.shape, plan.points[..., :1, :].shape)
-    anchor = jnp.zeros(shape, plan.points.dtype)
-    position = jnp.broadcast_to(plan.points[..., :1, :], shape)
+    shape = np.broadcast_shapes(t.shape, plan.points[..., :1, :].shape)
+    anchor = xp.zeros(shape, plan.points.dtype)
+    position = xp.broadcast_to(plan.points[..., :1, :], shape)
     velocity = accel = anchor
     for s in range(plan.num_segments):
         active = t >= segment(plan.segment_start_times, s)
-        anchor = jnp.where(active, segment(plan.anchor_times, s), anchor)
-        position = jnp.where(active, segment(plan.anchor_positions, s), position)
-        velocity = jnp.where(active, segment(plan.anchor_velocities, s), velocity)
-        accel = jnp.where(active, segment(plan.segment_accels, s), accel)
+        anchor = xp.where(active, segment(plan.anchor_times, s), anchor)
+        position = xp.where(active, segment(plan.anchor_positions, s), position)
+        velocity = xp.where(active, segment(plan.anchor_velocities, s), velocity)
+        accel = xp.where(active, segment(plan.segment_accels, s), accel)
     done = t >= plan.duration[..., None, None]
-    position = jnp.where(done, plan.points[..., -1:, :], position)
-    velocity = jnp.where(done, 0.0, velocity)
-    accel = jnp.where(done, 0.0, accel)
+    position = xp.where(done, plan.points[..., -1:, :], position)
+    velocity = xp.where(done, 0.0, velocity)
+    accel = xp.where(done, 0.0, accel)
     # Before 0 (no segment active) and after the end, u multiplies zeros.
-    u = jnp.where(done, 0.0, t - anchor)
+    u = xp.where(done, 0.0, t - anchor)
     q = position + u * (velocity + 0.5 * accel * u)
     qd = velocity + accel * u
     qdd = accel
     return Sample(q, qd, qdd)
+
+
+select_chain = jax.jit(_select_chain)
+
+
+def evaluate_numpy(plan: Plan, t: ArrayLike) -> Sample:
+    """:func:`evaluate` on the host in NumPy, for a plan of NumPy arrays
+    (:func:`lspb_jax.plan_numpy`): the same arithmetic, no compile.
+
+    ``t``: ``(T,)``, ``(..., T)`` or a scalar, as for :func:`evaluate`, in the plan's dtype.
+    Returns ``Sample`` of NumPy arrays.
+    """
+    leaves = [x for x in plan if x is not None]
+    if any(isinstance(x, jax.Array) for x in leaves):
+        raise ValueError("evaluate_numpy takes a plan of NumPy arrays (lspb_jax.plan_numpy)")
+    t = np.asarray(t, plan.points.dtype)
+    if not np.all(np.isfinite(t)):
+        _validate.check_finite("t", t)
+    if t.ndim == 0:
+        sample = evaluate_numpy(plan, t[None])
+        return Sample(*(x[..., 0, :] for x in sample))
+    batch = plan.batch_shape
+    if t.ndim - 1 > len(batch):
+        raise ValueError(
+            f"t has shape {t.shape}; expected (T,) or (..., T) with batch dimensions "
+            f"broadcastable to the plan's {batch}"
+        )
+    t = t.reshape((1,) * (len(batch) + 1 - t.ndim) + t.shape)
+    return _select_chain(plan, t)

@@ -161,31 +161,29 @@ accels)``); call ``error.throw()`` to raise when some joint is infeasible.
 """
 
 
-@jax.jit
-def plan_arrays(
-    points: jax.Array, durations: jax.Array, accels: jax.Array, initial_velocity: jax.Array | None
-) -> Plan:
+def _plan_arrays(points, durations, accels, initial_velocity) -> Plan:
     """The planner on broadcast inputs: points/accels (..., n, J), durations (..., n-1),
-    initial_velocity (..., J) or None (at rest)."""
+    initial_velocity (..., J) or None (at rest); in JAX or NumPy, as the inputs are."""
+    xp = _numerics.namespace(points, durations, accels, initial_velocity)
     tolerance = _numerics.TOLERANCE_ULPS * _numerics.eps(points.dtype)
     moving = initial_velocity is not None
     if not moving:
-        initial_velocity = jnp.zeros_like(points[..., 0, :])
+        initial_velocity = xp.zeros_like(points[..., 0, :])
     # Invalid values can only arrive here under jit; flag them, compute on stand-ins.
-    points_ok = jnp.isfinite(points)
-    durations_ok = jnp.isfinite(durations) & (durations > 0)
-    accels_ok = jnp.isfinite(accels) & (accels > 0)
-    velocity_ok = jnp.isfinite(initial_velocity)
+    points_ok = xp.isfinite(points)
+    durations_ok = xp.isfinite(durations) & (durations > 0)
+    accels_ok = xp.isfinite(accels) & (accels > 0)
+    velocity_ok = xp.isfinite(initial_velocity)
     inputs_ok = (
-        jnp.all(points_ok, axis=-2)
-        & jnp.all(accels_ok, axis=-2)
-        & jnp.all(durations_ok, axis=-1)[..., None]
+        xp.all(points_ok, axis=-2)
+        & xp.all(accels_ok, axis=-2)
+        & xp.all(durations_ok, axis=-1)[..., None]
         & velocity_ok
     )
-    points = jnp.where(points_ok, points, 0.0)
-    durations = jnp.where(durations_ok, durations, 1.0)
-    accels = jnp.where(accels_ok, accels, 1.0)
-    initial_velocity = jnp.where(velocity_ok, initial_velocity, 0.0)
+    points = xp.where(points_ok, points, 0.0)
+    durations = xp.where(durations_ok, durations, 1.0)
+    accels = xp.where(accels_ok, accels, 1.0)
+    initial_velocity = xp.where(velocity_ok, initial_velocity, 0.0)
     v0 = initial_velocity[..., None, :]  # (..., 1, J)
 
     segment_durations = durations[..., :, None]  # (..., n-1, 1)
@@ -197,37 +195,37 @@ def plan_arrays(
     else:
         solved = _via_segments(displacement, segment_durations, accels, v0, tolerance)
     velocities, blend_times, roots_ok, start_sign, end_sign = solved
-    blend_accels = jnp.concatenate(
+    blend_accels = xp.concatenate(
         [
             start_sign * accels[..., :1, :],
-            jnp.sign(velocities[..., 1:, :] - velocities[..., :-1, :]) * accels[..., 1:-1, :],
+            xp.sign(velocities[..., 1:, :] - velocities[..., :-1, :]) * accels[..., 1:-1, :],
             end_sign * accels[..., -1:, :],
         ],
         axis=-2,
     )
 
     # How far each blend reaches before and after its via time.
-    zero = jnp.zeros_like(blend_times[..., :1, :])
+    zero = xp.zeros_like(blend_times[..., :1, :])
     half_interior = 0.5 * blend_times[..., 1:-1, :]
-    reach_after = jnp.concatenate([blend_times[..., :1, :], half_interior, zero], axis=-2)
-    reach_before = jnp.concatenate([zero, half_interior, blend_times[..., -1:, :]], axis=-2)
+    reach_after = xp.concatenate([blend_times[..., :1, :], half_interior, zero], axis=-2)
+    reach_before = xp.concatenate([zero, half_interior, blend_times[..., -1:, :]], axis=-2)
     linear_times = segment_durations - reach_after[..., :-1, :] - reach_before[..., 1:, :]
     linear_ok = linear_times >= -tolerance * segment_durations
     # Round a within-tolerance negative to 0 (a select: full gradient at the tie).
-    linear_times = jnp.where(linear_ok & (linear_times < 0), 0.0, linear_times)
+    linear_times = xp.where(linear_ok & (linear_times < 0), 0.0, linear_times)
 
-    via_times = jnp.concatenate(
-        [jnp.zeros_like(durations[..., :1]), jnp.cumsum(durations, axis=-1)], axis=-1
+    via_times = xp.concatenate(
+        [xp.zeros_like(durations[..., :1]), xp.cumsum(durations, axis=-1)], axis=-1
     )[..., :, None]  # (..., n, 1)
-    blend_starts = jnp.broadcast_to(via_times - reach_before, blend_times.shape)
+    blend_starts = xp.broadcast_to(via_times - reach_before, blend_times.shape)
     linear_starts = (via_times + reach_after)[..., :-1, :]
     # Interior blends are anchored at their start, on the incoming line (which
     # passes through the via point at its time); blend 0 at (0, q_0, v_0); the
     # last blend at the end point, where it is exact.
-    incoming = jnp.concatenate([v0, velocities], axis=-2)
-    end_time = jnp.broadcast_to(via_times[..., -1:, :], zero.shape)
-    blend_anchor_times = jnp.concatenate([blend_starts[..., :-1, :], end_time], axis=-2)
-    blend_anchor_positions = jnp.concatenate(
+    incoming = xp.concatenate([v0, velocities], axis=-2)
+    end_time = xp.broadcast_to(via_times[..., -1:, :], zero.shape)
+    blend_anchor_times = xp.concatenate([blend_starts[..., :-1, :], end_time], axis=-2)
+    blend_anchor_positions = xp.concatenate(
         [
             points[..., :1, :],
             (points - 0.5 * incoming * blend_times)[..., 1:-1, :],
@@ -235,11 +233,11 @@ def plan_arrays(
         ],
         axis=-2,
     )
-    blend_anchor_velocities = jnp.concatenate([incoming[..., :-1, :], zero], axis=-2)
+    blend_anchor_velocities = xp.concatenate([incoming[..., :-1, :], zero], axis=-2)
     # Linear segments are anchored at their start, the end of the previous blend
     # (the first one also carries the distance covered at the initial velocity).
-    start_drift = jnp.concatenate(
-        [v0 * blend_times[..., :1, :], jnp.zeros_like(velocities[..., 1:, :])], axis=-2
+    start_drift = xp.concatenate(
+        [v0 * blend_times[..., :1, :], xp.zeros_like(velocities[..., 1:, :])], axis=-2
     )
     linear_anchor_positions = points[..., :-1, :] + 0.5 * (
         velocities * blend_times[..., :-1, :] + start_drift
@@ -253,9 +251,9 @@ def plan_arrays(
         linear_times=linear_times,
         linear_velocities=velocities,
         duration=via_times[..., -1, 0],
-        feasible=inputs_ok & roots_ok & jnp.all(linear_ok, axis=-2),
+        feasible=inputs_ok & roots_ok & xp.all(linear_ok, axis=-2),
         segment_start_times=_interleave(blend_starts, linear_starts),
-        segment_accels=_interleave(blend_accels, jnp.zeros_like(velocities)),
+        segment_accels=_interleave(blend_accels, xp.zeros_like(velocities)),
         anchor_times=_interleave(blend_anchor_times, linear_starts),
         anchor_positions=_interleave(blend_anchor_positions, linear_anchor_positions),
         anchor_velocities=_interleave(blend_anchor_velocities, velocities),
@@ -272,14 +270,15 @@ def _single_segment(displacement, duration, accels, tolerance):
     cancellation for long linear segments. Symmetric accelerations reduce it
     to t_b = td/2 - sqrt(td^2/4 - |dq|/|a|).
     """
-    distance = jnp.abs(displacement)  # (..., 1, J)
+    xp = _numerics.namespace(displacement, duration, accels)
+    distance = xp.abs(displacement)  # (..., 1, J)
     start, end = accels[..., :1, :], accels[..., 1:, :]
     curvature = 0.5 / start + 0.5 / end
-    discriminant = jnp.square(duration) - 4.0 * curvature * distance
+    discriminant = xp.square(duration) - 4.0 * curvature * distance
     speed = 2.0 * distance / (duration + _numerics.safe_sqrt(discriminant))
-    blend_times = jnp.concatenate([speed / start, speed / end], axis=-2)
-    roots_ok = discriminant[..., 0, :] >= -tolerance * jnp.square(duration[..., 0, :])
-    direction = jnp.sign(displacement)
+    blend_times = xp.concatenate([speed / start, speed / end], axis=-2)
+    roots_ok = discriminant[..., 0, :] >= -tolerance * xp.square(duration[..., 0, :])
+    direction = xp.sign(displacement)
     return direction * speed, blend_times, roots_ok, direction, -direction
 
 
@@ -297,37 +296,38 @@ def _single_segment_moving(displacement, duration, accels, v0, tolerance):
     second where B < 0 (no cancellation either way). The candidate whose
     signs are consistent is the solution.
     """
+    xp = _numerics.namespace(displacement, duration, accels, v0)
     start, end = accels[..., :1, :], accels[..., 1:, :]
-    scale = jnp.abs(v0) + jnp.abs(displacement) / duration + _numerics.eps(duration.dtype)
-    velocity = jnp.zeros_like(displacement)
-    found = jnp.zeros(displacement.shape, bool)
+    scale = xp.abs(v0) + xp.abs(displacement) / duration + _numerics.eps(duration.dtype)
+    velocity = xp.zeros_like(displacement)
+    found = xp.zeros(displacement.shape, bool)
     for s1, s2 in ((1.0, 1.0), (-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0)):
         a = -(s1 * 0.5 / start + s2 * 0.5 / end)
         b = duration + s1 * v0 / start
-        c = -s1 * 0.5 * jnp.square(v0) / start - displacement
-        discriminant = jnp.square(b) - 4.0 * a * c
+        c = -s1 * 0.5 * xp.square(v0) / start - displacement
+        discriminant = xp.square(b) - 4.0 * a * c
         root = _numerics.safe_sqrt(discriminant)
         # The root with f' = +sqrt(discriminant), in the form without cancellation:
         # -2C / (B + sqrt) where B >= 0, (sqrt - B) / (2A) where B < 0 (then a joint
         # that cannot stop within td still has a solution when A > 0).
-        candidate = jnp.where(
+        candidate = xp.where(
             b >= 0,
             _numerics.safe_divide(-2.0 * c, b + root),
             _numerics.safe_divide(root - b, 2.0 * a),
         )
-        solvable = jnp.where(b >= 0, b + root > 0, a != 0)
+        solvable = xp.where(b >= 0, b + root > 0, a != 0)
         consistent = (
-            (discriminant >= -tolerance * jnp.square(b))
+            (discriminant >= -tolerance * xp.square(b))
             & solvable
             & (s1 * (candidate - v0) >= -tolerance * scale)
             & (s2 * candidate >= -tolerance * scale)
         )
         take = consistent & ~found
-        velocity = jnp.where(take, candidate, velocity)
+        velocity = xp.where(take, candidate, velocity)
         found = found | consistent
     change = velocity - v0
-    blend_times = jnp.concatenate([jnp.abs(change) / start, jnp.abs(velocity) / end], axis=-2)
-    return velocity, blend_times, found[..., 0, :], jnp.sign(change), -jnp.sign(velocity)
+    blend_times = xp.concatenate([xp.abs(change) / start, xp.abs(velocity) / end], axis=-2)
+    return velocity, blend_times, found[..., 0, :], xp.sign(change), -xp.sign(velocity)
 
 
 def _via_segments(displacement, durations, accels, v0, tolerance):
@@ -337,6 +337,7 @@ def _via_segments(displacement, durations, accels, v0, tolerance):
     v0 covers v0 td_0, so the first-segment formulas apply to the remaining
     displacement dq - v0 td_0, and v_01 = v0 + (dq - v0 td_0) / (td_0 - t_0/2).
     """
+    xp = _numerics.namespace(displacement, durations, accels, v0)
     first_displacement = displacement[..., :1, :] - v0 * durations[..., :1, :]
     first, first_ok = end_blend(
         first_displacement, durations[..., :1, :], accels[..., :1, :], tolerance
@@ -345,15 +346,13 @@ def _via_segments(displacement, durations, accels, v0, tolerance):
         displacement[..., -1:, :], durations[..., -1:, :], accels[..., -1:, :], tolerance
     )
     (first_time, first_velocity), (last_time, last_velocity) = first, last
-    velocities = jnp.concatenate(
+    velocities = xp.concatenate(
         [v0 + first_velocity, (displacement / durations)[..., 1:-1, :], last_velocity], axis=-2
     )
-    interior_times = (
-        jnp.abs(velocities[..., 1:, :] - velocities[..., :-1, :]) / accels[..., 1:-1, :]
-    )
-    blend_times = jnp.concatenate([first_time, interior_times, last_time], axis=-2)
-    start_sign = jnp.sign(first_displacement)
-    end_sign = -jnp.sign(displacement[..., -1:, :])
+    interior_times = xp.abs(velocities[..., 1:, :] - velocities[..., :-1, :]) / accels[..., 1:-1, :]
+    blend_times = xp.concatenate([first_time, interior_times, last_time], axis=-2)
+    start_sign = xp.sign(first_displacement)
+    end_sign = -xp.sign(displacement[..., -1:, :])
     return velocities, blend_times, first_ok & last_ok, start_sign, end_sign
 
 
@@ -363,20 +362,71 @@ def end_blend(displacement, duration, accel, tolerance):
     t = td - sqrt(td^2 - 2|dq|/|a|), rationalized as (2|dq|/|a|) / (td + sqrt(...));
     v = dq / (td - t/2). Under jit an infeasible t is clamped to td so v stays finite.
     """
-    ratio = 2.0 * jnp.abs(displacement) / accel
-    argument = jnp.square(duration) - ratio
+    xp = _numerics.namespace(displacement, duration, accel)
+    ratio = 2.0 * xp.abs(displacement) / accel
+    argument = xp.square(duration) - ratio
     blend = ratio / (duration + _numerics.safe_sqrt(argument))
-    blend = jnp.where(blend <= duration, blend, duration)
+    blend = xp.where(blend <= duration, blend, duration)
     velocity = displacement / (duration - 0.5 * blend)
-    ok = argument[..., 0, :] >= -tolerance * jnp.square(duration[..., 0, :])
+    ok = argument[..., 0, :] >= -tolerance * xp.square(duration[..., 0, :])
     return (blend, velocity), ok
 
 
-def _interleave(blends: jax.Array, lines: jax.Array) -> jax.Array:
+def _interleave(blends, lines):
     """(..., n, J) blends and (..., n-1, J) lines -> (..., 2n-1, J) in time order."""
-    pairs = jnp.stack([blends[..., :-1, :], lines], axis=-2)  # (..., n-1, 2, J)
+    xp = _numerics.namespace(blends, lines)
+    pairs = xp.stack([blends[..., :-1, :], lines], axis=-2)  # (..., n-1, 2, J)
     pairs = pairs.reshape(*pairs.shape[:-3], -1, pairs.shape[-1])
-    return jnp.concatenate([pairs, blends[..., -1:, :]], axis=-2)
+    return xp.concatenate([pairs, blends[..., -1:, :]], axis=-2)
+
+
+plan_arrays = jax.jit(_plan_arrays)
+"""The planner on broadcast JAX inputs (one compiled program per shape)."""
+
+
+def plan_numpy(
+    points: ArrayLike,
+    durations: ArrayLike,
+    accels: ArrayLike,
+    *,
+    initial_velocity: ArrayLike | None = None,
+) -> Plan:
+    """:func:`plan` on the host in NumPy: the same arithmetic, no compile, no gradient.
+
+    For forward work where JAX's compile would cost more than the plans (a C MuJoCo
+    sweep of a few dozen settings plans in well under a millisecond). Arguments
+    as :func:`plan` (no ``exact``); they broadcast together. Values are flagged as
+    under ``jax.jit``, never raised: an infeasible joint or a non-finite or
+    non-positive input is ``False`` in ``plan.feasible`` and its outputs are finite
+    and meaningless. The dtype is the inputs' (float64 for integers); in float32
+    the results match :func:`plan` to rounding (NumPy and XLA may round an
+    operation differently).
+
+    Returns:
+      A :class:`Plan` of NumPy arrays; :func:`lspb_jax.evaluate_numpy` samples it.
+    """
+    given = [np.asarray(x) for x in (points, durations, accels, initial_velocity) if x is not None]
+    dtype = np.result_type(*given)
+    dtype = dtype if dtype.kind == "f" else np.dtype(np.float64)
+    points, durations, accels = (np.asarray(x, dtype) for x in (points, durations, accels))
+    if points.ndim < 2 or points.shape[-2] < 2 or durations.shape[-1:] != (points.shape[-2] - 1,):
+        raise ValueError(
+            f"points {points.shape} must be (..., n, J) with n >= 2 and durations "
+            f"{durations.shape} (..., n-1)"
+        )
+    n, joints = points.shape[-2:]
+    shapes = [points.shape[:-2], durations.shape[:-1], accels.shape[:-2]]
+    if initial_velocity is not None:
+        initial_velocity = np.asarray(initial_velocity, dtype)
+        shapes.append(initial_velocity.shape[:-1])
+    batch = np.broadcast_shapes(*shapes)
+    points = np.broadcast_to(points, (*batch, n, joints))
+    accels = np.broadcast_to(accels, (*batch, n, joints))
+    durations = np.broadcast_to(durations, (*batch, n - 1))
+    if initial_velocity is not None:
+        initial_velocity = np.broadcast_to(initial_velocity, (*batch, joints))
+    with np.errstate(all="ignore"):  # flagged inputs compute on stand-ins
+        return _plan_arrays(points, durations, accels, initial_velocity)
 
 
 def _prepare(points, durations, accels, initial_velocity=None):

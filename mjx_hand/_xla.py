@@ -58,25 +58,4 @@ def _backend_started() -> bool:
     return bool(getattr(xla_bridge, "_backends", {}))
 
 
-SMALL_PROGRAM_OPTIONS = {"xla_backend_optimization_level": 1}
-"""XLA compiler options for programs that run for milliseconds but compile for seconds.
-
-The C MuJoCo backend's two jitted programs (plans with their tick references, and
-the grasp cost) run once per batch: at B=64 on a 2-core CPU, 1-2 ms and under 1 ms,
-while XLA's default LLVM optimization took 2.0 s and 0.5-0.6 s to compile them
-(most of a cold 64-setting sweep's 3.5 s). At backend optimization level 1 they
-compiled in 0.94-1.15 s and about 0.48 s, ran as fast, and gave the same bits on
-the default task (three fresh processes each, 2026-12-17; BENCHMARKS.md section 10).
-Level 0 compiled the plans in 0.53 s but ran them 10x slower and rounded differently.
-"""
-
-
-def small_program_options() -> dict | None:
-    """:data:`SMALL_PROGRAM_OPTIONS` when JAX's default backend is the CPU, else None
-    (GPU compilers keep their defaults)."""
-    import jax
-
-    return dict(SMALL_PROGRAM_OPTIONS) if jax.default_backend() == "cpu" else None
-
-
 apply()

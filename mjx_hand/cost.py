@@ -66,11 +66,34 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
+import scipy.special
 from jax.typing import ArrayLike
 
 import lspb_jax
+from lspb_jax._numerics import namespace
 from mjx_hand import _checks
 from mjx_hand.rollout import Rollout
+
+
+class _Ops(NamedTuple):
+    """The few functions the cost needs beyond an array module, for JAX and for NumPy."""
+
+    softmax: object
+    sigmoid: object
+    softplus: object
+    relu: object
+    stop_gradient: object
+
+
+_JAX_OPS = _Ops(jax.nn.softmax, jax.nn.sigmoid, jax.nn.softplus, jax.nn.relu, jax.lax.stop_gradient)
+_NUMPY_OPS = _Ops(
+    scipy.special.softmax,
+    scipy.special.expit,
+    lambda x: np.logaddexp(x, 0.0),  # as jax.nn.softplus
+    lambda x: np.maximum(x, 0.0),
+    lambda x: x,
+)
 
 TERMS = ("arrival", "disturbance", "contact", "hold", "tracking", "effort", "duration", "reach")
 DEFAULT_WEIGHTS = {
@@ -224,76 +247,76 @@ def grasp_cost(
         disturbance_scale=disturbance_scale, gap_scale=gap_scale,
     )  # fmt: skip
     weights = check_weights(dict(DEFAULT_WEIGHTS, **(weights or {})))
-    targets = jnp.asarray(targets)
-    end = plan.duration if arrival_time is None else jnp.asarray(arrival_time)
-    end = jnp.broadcast_to(end, plan.duration.shape)[..., None]  # (..., 1)
+    xp = namespace(plan.duration, *result, targets, arrival_time)
+    ops = _JAX_OPS if xp is jnp else _NUMPY_OPS
+    targets = xp.asarray(targets)
+    end = plan.duration if arrival_time is None else xp.asarray(arrival_time)
+    end = xp.broadcast_to(end, plan.duration.shape)[..., None]  # (..., 1)
     time = result.time.reshape((1,) * (end.ndim - 1) + result.time.shape)  # (1.., K)
     if smooth:
         if window is not None:
             width = float(window)
         elif result.time.shape[0] > 1:
-            width = jax.lax.stop_gradient(result.time[1] - result.time[0])
+            width = ops.stop_gradient(result.time[1] - result.time[0])
         else:
             width = 1.0
         # Gaussian weights around the arrival time and a logistic approach window:
         # both move smoothly with the plan's timing (no argmin, no hard mask).
-        weight = jax.nn.softmax(-0.5 * jnp.square((time - end) / width), axis=-1)  # (..., K)
-        approach = jax.nn.sigmoid((end - time) / width)
+        weight = ops.softmax(-0.5 * xp.square((time - end) / width), axis=-1)  # (..., K)
+        approach = ops.sigmoid((end - time) / width)
 
         def at_arrival(x):  # (..., K, ...) -> (..., ...)
             w = weight.reshape(weight.shape + (1,) * (x.ndim - weight.ndim))
-            return jnp.sum(w * x, axis=weight.ndim - 1)
+            return xp.sum(w * x, axis=weight.ndim - 1)
 
     else:
         approach = (time <= end).astype(time.dtype)  # (..., K)
         # The recorded frame closest to the end of the plan, per element.
-        arrival_frame = jnp.argmin(jnp.abs(time - end), axis=-1)  # (...)
+        arrival_frame = xp.argmin(xp.abs(time - end), axis=-1)  # (...)
 
         def at_arrival(x):  # (..., K, ...) -> (..., ...)
             return _take(x, arrival_frame)
 
     tips = at_arrival(result.fingertips)  # (..., F, 3)
-    arrival = jnp.mean(jnp.sum(jnp.square(tips - targets), axis=-1), axis=-1)
+    arrival = xp.mean(xp.sum(xp.square(tips - targets), axis=-1), axis=-1)
 
     start_pos = result.object_pos[..., :1, :]
-    displacement = jnp.sum(jnp.square(result.object_pos - start_pos), axis=-1)  # (..., K)
+    displacement = xp.sum(xp.square(result.object_pos - start_pos), axis=-1)  # (..., K)
     angle = _rotation_angle(result.object_quat[..., :1, :], result.object_quat)
-    moved = saturate(displacement + jnp.square(rotation_scale * angle), disturbance_scale)
-    disturbance = jnp.sum(moved * approach, axis=-1) / jnp.maximum(jnp.sum(approach, axis=-1), 1.0)
+    moved = saturate(displacement + xp.square(rotation_scale * angle), disturbance_scale)
+    disturbance = xp.sum(moved * approach, axis=-1) / xp.maximum(xp.sum(approach, axis=-1), 1.0)
 
     force = at_arrival(result.contact_force)  # (..., F)
-    low = jax.nn.softplus((force_low - force) / force_scale)
-    high = jax.nn.softplus((force - force_high) / force_scale)
-    contact = force_scale * jnp.mean(low + high, axis=-1)
+    low = ops.softplus((force_low - force) / force_scale)
+    high = ops.softplus((force - force_high) / force_scale)
+    contact = force_scale * xp.mean(low + high, axis=-1)
 
     relative = result.object_pos - result.palm_pos  # (..., K, 3)
     change = relative[..., -1, :] - at_arrival(relative)
-    squared = jnp.sum(jnp.square(change), axis=-1)
-    drift = jnp.sqrt(squared + 1e-12)  # finite gradient at 0
-    hold = squared if smooth else jnp.square(jax.nn.relu(drift - hold_tolerance))
+    squared = xp.sum(xp.square(change), axis=-1)
+    drift = xp.sqrt(squared + 1e-12)  # finite gradient at 0
+    hold = squared if smooth else xp.square(ops.relu(drift - hold_tolerance))
     hold = saturate(hold, hold_scale)
 
     if object_shape is None or object_size is None:
-        reach = jnp.zeros_like(plan.duration)
+        reach = xp.zeros_like(plan.duration)
     else:
         centre = at_arrival(result.object_pos)[..., None, :]  # (..., 1, 3)
         quat = at_arrival(result.object_quat)[..., None, :]
         local = _rotate_inverse(quat, tips - centre)  # (..., F, 3) in the object body's frame
         batch = plan.duration.shape
         if object_geom_pos is not None:  # then in the geom's frame
-            local = (
-                local - jnp.broadcast_to(jnp.asarray(object_geom_pos), (*batch, 3))[..., None, :]
-            )
+            local = local - xp.broadcast_to(xp.asarray(object_geom_pos), (*batch, 3))[..., None, :]
         if object_geom_quat is not None:
-            geom_quat = jnp.broadcast_to(jnp.asarray(object_geom_quat), (*batch, 4))
+            geom_quat = xp.broadcast_to(xp.asarray(object_geom_quat), (*batch, 4))
             local = _rotate_inverse(geom_quat[..., None, :], local)
-        size = jnp.broadcast_to(jnp.asarray(object_size), (*batch, 3))
+        size = xp.broadcast_to(xp.asarray(object_size), (*batch, 3))
         gap = signed_distance(local, size[..., None, :], object_shape)
-        gap = reach_scale * jax.nn.softplus(gap / reach_scale)
-        reach = jnp.mean(saturate(jnp.square(gap), gap_scale), axis=-1)
+        gap = reach_scale * ops.softplus(gap / reach_scale)
+        reach = xp.mean(saturate(xp.square(gap), gap_scale), axis=-1)
 
-    tracking = jnp.mean(jnp.square(result.tracking_error), axis=-1)
-    effort = jnp.mean(result.effort, axis=-1)
+    tracking = xp.mean(xp.square(result.tracking_error), axis=-1)
+    effort = xp.mean(result.effort, axis=-1)
     terms = {
         "arrival": arrival,
         "disturbance": disturbance,
@@ -305,8 +328,8 @@ def grasp_cost(
         "reach": reach,
     }
     total = sum(weights[name] * terms[name] for name in TERMS)
-    total = jnp.where(
-        result.diverged, jax.lax.stop_gradient(jnp.full_like(total, diverged_penalty)), total
+    total = xp.where(
+        result.diverged, ops.stop_gradient(xp.full_like(total, diverged_penalty)), total
     )
     return Cost(total, terms, drift)
 
@@ -325,22 +348,23 @@ def signed_distance(point: jax.Array, size: jax.Array, shape: int) -> jax.Array:
     """(...) signed distance [m] from ``point (..., 3)`` (in the geom's frame) to the
     surface of a geom of ``mjtGeom`` ``shape`` (sphere, box or cylinder along z) with
     ``geom_size`` ``size (..., 3)``: negative inside."""
+    xp = namespace(point, size)
 
     def norm(x):  # |x| with a finite gradient at 0
-        return jnp.sqrt(jnp.sum(jnp.square(x), axis=-1) + 1e-18)
+        return xp.sqrt(xp.sum(xp.square(x), axis=-1) + 1e-18)
 
     if shape == int(mujoco.mjtGeom.mjGEOM_SPHERE):
         return norm(point) - size[..., 0]
     if shape == int(mujoco.mjtGeom.mjGEOM_BOX):
-        q = jnp.abs(point) - size
-        outside = norm(jnp.maximum(q, 0.0))
-        return jnp.where(jnp.all(q <= 0, axis=-1), jnp.max(q, axis=-1), outside)
+        q = xp.abs(point) - size
+        outside = norm(xp.maximum(q, 0.0))
+        return xp.where(xp.all(q <= 0, axis=-1), xp.max(q, axis=-1), outside)
     if shape == int(mujoco.mjtGeom.mjGEOM_CYLINDER):
         radial = norm(point[..., :2]) - size[..., 0]
-        axial = jnp.abs(point[..., 2]) - size[..., 1]
-        q = jnp.stack([radial, axial], axis=-1)
-        outside = norm(jnp.maximum(q, 0.0))
-        return jnp.where(jnp.all(q <= 0, axis=-1), jnp.max(q, axis=-1), outside)
+        axial = xp.abs(point[..., 2]) - size[..., 1]
+        q = xp.stack([radial, axial], axis=-1)
+        outside = norm(xp.maximum(q, 0.0))
+        return xp.where(xp.all(q <= 0, axis=-1), xp.max(q, axis=-1), outside)
     raise ValueError(
         f"reach needs a sphere, box or cylinder object; the object's geom type is {shape}"
     )
@@ -348,23 +372,26 @@ def signed_distance(point: jax.Array, size: jax.Array, shape: int) -> jax.Array:
 
 def _rotate_inverse(quat: jax.Array, vec: jax.Array) -> jax.Array:
     """(..., 3) ``vec`` rotated by the inverse of unit quaternion ``quat (..., 4)`` (w, x, y, z)."""
+    xp = namespace(quat, vec)
     w, axis = quat[..., :1], -quat[..., 1:]
-    t = 2.0 * jnp.cross(axis, vec)
-    return vec + w * t + jnp.cross(axis, t)
+    t = 2.0 * xp.cross(axis, vec)
+    return vec + w * t + xp.cross(axis, t)
 
 
 def _take(x: jax.Array, frame: jax.Array) -> jax.Array:
     """x[..., frame, ...] with one frame index per batch element (batch dims lead)."""
+    xp = namespace(x, frame)
     index = frame.reshape(frame.shape + (1,) * (x.ndim - frame.ndim))
-    return jnp.take_along_axis(x, index, axis=frame.ndim).squeeze(frame.ndim)
+    return xp.take_along_axis(x, index, axis=frame.ndim).squeeze(frame.ndim)
 
 
 def _rotation_angle(q0: jax.Array, q: jax.Array) -> jax.Array:
     """Angle [rad] of the rotation between unit quaternions q0 and q (..., 4)."""
-    dot = jnp.abs(jnp.sum(q0 * q, axis=-1))
+    xp = namespace(q0, q)
+    dot = xp.abs(xp.sum(q0 * q, axis=-1))
     # 2 acos(|<q0, q>|), written with atan2 so its gradient is finite at zero rotation.
-    sine = jnp.sqrt(jnp.maximum(1.0 - jnp.square(dot), 0.0) + 1e-12)
-    return 2.0 * jnp.arctan2(sine, dot)
+    sine = xp.sqrt(xp.maximum(1.0 - xp.square(dot), 0.0) + 1e-12)
+    return 2.0 * xp.arctan2(sine, dot)
 
 
 OPTIONS = {

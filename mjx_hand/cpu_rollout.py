@@ -4,7 +4,8 @@ The same control law as :func:`mjx_hand.rollout` (:mod:`mjx_hand.control`),
 on the CPU model, with no compile and no gradient:
 
 - the reference at every control tick comes from one batched
-  :func:`lspb_jax.evaluate` over the ticks' start times;
+  :func:`lspb_jax.evaluate_numpy` over the ticks' start times (the arithmetic of
+  :func:`lspb_jax.evaluate`, in NumPy: nothing to compile);
 - the actuator targets (with velocity feed-forward where it is on) and the
   palm's lift (a mocap trajectory) become open-loop controls, held over each
   tick's substeps;
@@ -213,7 +214,8 @@ def open_loop_inputs(
     B = plan.points.shape[0]
     ticks = control.tick_times(config, plan.points.dtype)
     if reference is None:  # the reference at every tick's start, for the whole batch at once
-        sample = lspb_jax.evaluate(plan_like(plan), ticks)
+        host = lspb_jax.Plan(*(np.asarray(x) for x in plan))
+        sample = lspb_jax.evaluate_numpy(host, ticks)
         reference = (sample.q, sample.qd)
     planned = np.asarray(reference[0], np.float64)  # (B, ticks, J [+ 1])
     q_ref = planned[..., :J]
@@ -253,13 +255,6 @@ def cpu_values_per_step(hand: Hand) -> int:
     m = _recorder(hand).model
     state = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
     return int(state + m.nsensordata + m.nu + 3 * m.nmocap)
-
-
-def plan_like(plan: lspb_jax.Plan) -> lspb_jax.Plan:
-    """The plan as JAX arrays (evaluate's input)."""
-    import jax.numpy as jnp
-
-    return lspb_jax.Plan(*(jnp.asarray(x) for x in plan))
 
 
 class _Records:

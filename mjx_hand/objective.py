@@ -46,8 +46,8 @@ import numpy as np
 
 import lspb_jax
 from lspb_jax import _validate
+from lspb_jax._numerics import namespace
 from mjx_hand import _checks
-from mjx_hand._xla import small_program_options
 from mjx_hand.backend import resolve_backend
 from mjx_hand.control import make_config, tick_times
 from mjx_hand.cost import (
@@ -332,14 +332,11 @@ class Objective:
         _validate.check_positive("accels", accels, "an acceleration magnitude")
         return batch
 
-    def _jit(self, key: str, fn, small: bool = False):
+    def _jit(self, key: str, fn):
         # One jitted function per objective and use (the objective is static: hashed by identity).
-        # ``small``: a program that runs for milliseconds, compiled with less optimization on CPUs
-        # (mjx_hand._xla.small_program_options).
         key = "_fn_" + key
         if key not in self.__dict__:
-            options = small_program_options() if small else None
-            object.__setattr__(self, key, jax.jit(fn, compiler_options=options))
+            object.__setattr__(self, key, jax.jit(fn))
         return self.__dict__[key]
 
     def _rollout_options(self) -> dict:
@@ -365,7 +362,7 @@ class Objective:
         M = self.num_variants
         if M == 1:
             return tree
-        return jax.tree.map(lambda x: jnp.repeat(x, M, axis=0), tree)
+        return jax.tree.map(lambda x: namespace(x).repeat(x, M, axis=0), tree)
 
     def _variants_for(self, batch_shape) -> Objects | None:
         if self.objects is None:
@@ -377,35 +374,29 @@ class Objective:
         return self.objects
 
     def _evaluate_cpu(self, durations, accels, points) -> Evaluation:
-        """A forward batch on C MuJoCo: plan, reference and score in two jitted programs,
-        simulate in ``mujoco.rollout``."""
+        """A forward batch on C MuJoCo: plan, reference and score in NumPy (the same
+        arithmetic as on MJX, with nothing to compile), simulate in ``mujoco.rollout``."""
         objects = self._variants_for(durations.shape[:-1])
-        planned, feasible, reference = self._jit(
-            "plan_reference", self._plan_reference, small=True
-        )(durations, accels, points)
-        reference = tuple(np.repeat(np.asarray(r), self.num_variants, axis=0) for r in reference)
-        tiled = lspb_jax.Plan(
-            *(np.repeat(np.asarray(x), self.num_variants, axis=0) for x in planned)
-        )
+        dtype = _validate.float_dtype(durations, accels, points)  # as a jitted call would
+        durations, accels, points = (np.asarray(x, dtype) for x in (durations, accels, points))
+        planned = lspb_jax.plan_numpy(points, durations, accels)
+        feasible = np.all(planned.feasible, axis=-1) & (planned.duration <= self.max_duration)
+        sample = lspb_jax.evaluate_numpy(planned, tick_times(self._config(), dtype))
+        reference = tuple(np.repeat(r, self.num_variants, axis=0) for r in (sample.q, sample.qd))
+        tiled = lspb_jax.Plan(*(np.repeat(x, self.num_variants, axis=0) for x in planned))
         out = cpu_rollout(
             self.hand, tiled, reference=reference, objects=objects, **self._rollout_options()
         )
-        dtype = planned.points.dtype
         out = out._replace(
             **{f: np.asarray(getattr(out, f), dtype) for f in out._fields if f != "diverged"}
         )
-        return self._jit("score", self._score, small=True)(planned, feasible, out)
+        with np.errstate(over="ignore", under="ignore"):
+            return self._score(planned, feasible, out)
 
     def _plan(self, durations, accels, points):
         planned = lspb_jax.plan(points, durations, accels)
         feasible = jnp.all(planned.feasible, axis=-1) & (planned.duration <= self.max_duration)
         return planned, feasible
-
-    def _plan_reference(self, durations, accels, points):
-        """The plans, their flags, and their reference (q, qd) at every control tick's start."""
-        planned, feasible = self._plan(durations, accels, points)
-        sample = lspb_jax.evaluate(planned, tick_times(self._config(), planned.points.dtype))
-        return planned, feasible, (sample.q, sample.qd)
 
     def movable_points(self) -> np.ndarray:
         """(n, J) which via-point coordinates ``tune(tune_points=True)`` may move: the
@@ -422,12 +413,13 @@ class Objective:
         """(...) when the fingertips should be at their targets [s]: the plan's end, or with
         ``planned_lift`` the via point before the last (where the lift segment starts)."""
         if self.planned_lift:
-            return jnp.sum(planned.durations[..., :-1], axis=-1)
+            return namespace(planned.durations).sum(planned.durations[..., :-1], axis=-1)
         return planned.duration
 
-    def _object_geometry(self, batch: tuple) -> dict:
+    def _object_geometry(self, batch: tuple, xp=jnp) -> dict:
         """``object_shape`` and ``object_size (*batch, 3)`` for the cost's reach term; empty when
-        the term is off (weight 0) or the object is not a sphere, box or cylinder."""
+        the term is off (weight 0) or the object is not a sphere, box or cylinder; arrays of
+        ``xp`` (``jax.numpy`` or NumPy)."""
         if not self.weights["reach"] or self.hand.object_body_id is None:
             return {}
         geom = object_geom(self.hand)
@@ -439,32 +431,32 @@ class Objective:
             )
         m = self.hand.mj_model
         if self.objects is None:
-            size = jnp.broadcast_to(jnp.asarray(m.geom_size[geom]), (*batch, 3))
-            pos = jnp.broadcast_to(jnp.asarray(m.geom_pos[geom]), (*batch, 3))
+            size = xp.broadcast_to(xp.asarray(m.geom_size[geom]), (*batch, 3))
+            pos = xp.broadcast_to(xp.asarray(m.geom_pos[geom]), (*batch, 3))
         else:  # element b * M + m is variant m; a variant scales the geom's offset too
             scale = np.asarray(self.objects.radius_scale)[:, None]
-            size = jnp.tile(
-                jnp.asarray(object_sizes(self.hand, self.objects)),
+            size = xp.tile(
+                xp.asarray(object_sizes(self.hand, self.objects)),
                 (batch[0] // self.num_variants, 1),
             )
-            pos = jnp.tile(
-                jnp.asarray(scale * m.geom_pos[geom]), (batch[0] // self.num_variants, 1)
-            )
-        geometry = {"object_shape": shape, "object_size": size.astype(jnp.float32)}
+            pos = xp.tile(xp.asarray(scale * m.geom_pos[geom]), (batch[0] // self.num_variants, 1))
+        geometry = {"object_shape": shape, "object_size": size.astype(np.float32)}
         if np.any(m.geom_pos[geom] != 0):
-            geometry["object_geom_pos"] = pos.astype(jnp.float32)
+            geometry["object_geom_pos"] = pos.astype(np.float32)
         if np.any(m.geom_quat[geom] != [1.0, 0.0, 0.0, 0.0]):
-            geometry["object_geom_quat"] = jnp.asarray(m.geom_quat[geom], jnp.float32)
+            geometry["object_geom_quat"] = xp.asarray(m.geom_quat[geom], np.float32)
         return geometry
 
     def _score(self, planned, feasible, out) -> Evaluation:
-        """Score rollouts (``B * M`` of them, variant-major within each setting) of ``B`` plans."""
+        """Score rollouts (``B * M`` of them, variant-major within each setting) of ``B`` plans,
+        in JAX (under jit, on MJX) or in NumPy (C MuJoCo), as the arrays are."""
+        xp = namespace(planned.duration, feasible, *out)
         M = self.num_variants
         tiled = self._tiled(planned)
         batch = tiled.duration.shape
-        targets = jnp.broadcast_to(jnp.asarray(self.targets), (*batch, *self.targets.shape))
+        targets = xp.broadcast_to(xp.asarray(self.targets), (*batch, *self.targets.shape))
         options = dict(self.cost_options)
-        geometry = self._object_geometry(batch)
+        geometry = self._object_geometry(batch, xp)
         cost = grasp_cost(
             tiled,
             out,
@@ -478,20 +470,19 @@ class Objective:
         if not (self.planned_lift or self.lift_height):
             # No lift: an untouched object does not drift either, so held also means every
             # fingertip touches it at the end.
-            held = held & jnp.all(out.contact_force[..., -1, :] > 0.0, axis=-1)
+            held = held & xp.all(out.contact_force[..., -1, :] > 0.0, axis=-1)
 
         def mean(x):  # (B * M,) -> (B,)
-            return x if M == 1 else jnp.mean(x.reshape(-1, M), axis=-1)
+            return x if M == 1 else xp.mean(x.reshape(-1, M), axis=-1)
 
         total = mean(cost.total)
         terms = {name: mean(value) for name, value in cost.terms.items()}
-        diverged = out.diverged if M == 1 else jnp.any(out.diverged.reshape(-1, M), axis=-1)
-        success = jnp.where(feasible, mean(held.astype(total.dtype)), 0.0)
-        total = jnp.where(
-            feasible,
-            total,
-            jax.lax.stop_gradient(jnp.full_like(total, self.infeasible_penalty)),
-        )
+        diverged = out.diverged if M == 1 else xp.any(out.diverged.reshape(-1, M), axis=-1)
+        success = xp.where(feasible, mean(held.astype(total.dtype)), 0.0)
+        penalty = xp.full_like(total, self.infeasible_penalty)
+        if xp is jnp:
+            penalty = jax.lax.stop_gradient(penalty)
+        total = xp.where(feasible, total, penalty)
         return Evaluation(Cost(total, terms, mean(cost.drift)), feasible, diverged, success)
 
     def evaluate(self, durations, accels, points, contact_softening=1.0) -> Evaluation:

@@ -1,0 +1,153 @@
+"""The planner in NumPy (``lspb_jax.plan_numpy``, ``evaluate_numpy``) and the C MuJoCo
+objective that uses it: the float64 reference's answers, flags instead of errors, no compile."""
+
+import jax
+import numpy as np
+import pytest
+import reference
+from hypothesis import given
+from strategies import plan_inputs
+
+import lspb_jax
+import mjx_hand
+
+
+def sample_times(duration, count, seed):
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.uniform(-0.1, float(np.max(duration)) + 0.2, count))
+
+
+@given(plan_inputs())
+def test_plan_numpy_matches_reference(inputs):
+    points, durations, accels = inputs
+    planned = lspb_jax.plan_numpy(points, durations, accels)
+    ref, pts = reference.plan(points, durations, accels)
+    assert all(isinstance(x, np.ndarray) for x in planned)
+    assert planned.points.dtype == np.float64
+    assert np.all(planned.feasible)
+    np.testing.assert_allclose(planned.blend_times, reference.field(ref, "blend_times"), atol=1e-10)
+    np.testing.assert_allclose(
+        planned.linear_times, reference.field(ref, "linear_times"), atol=1e-10
+    )
+    np.testing.assert_allclose(
+        planned.linear_velocities, reference.field(ref, "velocities"), rtol=1e-10, atol=1e-10
+    )
+    np.testing.assert_allclose(planned.blend_accels, reference.field(ref, "accels"), rtol=1e-12)
+    t = sample_times(planned.duration, 40, seed=points.size)
+    got = lspb_jax.evaluate_numpy(planned, t)
+    want = reference.evaluate(ref, pts, t)
+    np.testing.assert_allclose(got.q, want[0], atol=1e-10)
+    np.testing.assert_allclose(got.qd, want[1], atol=1e-8)
+
+
+@given(plan_inputs(feasible=False))
+def test_plan_numpy_flags_what_the_reference_finds_infeasible(inputs):
+    points, durations, accels = inputs
+    planned = lspb_jax.plan_numpy(points, durations, accels)  # flags, never raises
+    ref, _ = reference.plan(points, durations, accels)
+    want = np.vectorize(lambda joint: joint["feasible"])(ref)
+    if np.shape(points)[-2] == 2:  # away from the boundary, as in test_plan.py
+        a = np.broadcast_to(accels, np.shape(points))
+        c = 0.5 / a[..., 0, :] + 0.5 / a[..., 1, :]
+        dq = np.abs(points[..., 1, :] - points[..., 0, :])
+        margin = 1.0 - 4.0 * c * dq / np.square(np.asarray(durations)[..., :1])
+    else:
+        margin = np.min(reference.field(ref, "linear_times"), axis=-2)
+    clear = np.abs(margin) > 1e-9
+    np.testing.assert_array_equal(planned.feasible[clear], want[clear])
+    assert all(np.all(np.isfinite(x)) for x in planned)
+
+
+@given(plan_inputs(batch_shapes=[(3,)]))
+def test_plan_numpy_from_a_moving_start(inputs):
+    """From an initial velocity: starts at the first point with that velocity, passes
+    continuously, and ends at the last point at rest (the reference plans from rest only)."""
+    points, durations, accels = inputs
+    rng = np.random.default_rng(points.size)
+    v0 = rng.uniform(-0.2, 0.2, points[..., 0, :].shape)
+    planned = lspb_jax.plan_numpy(points, durations, 4.0 * accels, initial_velocity=v0)
+    ok = planned.feasible
+    start = lspb_jax.evaluate_numpy(planned, 0.0)
+    np.testing.assert_allclose(start.q[ok], points[..., 0, :][ok], atol=1e-12)
+    np.testing.assert_allclose(start.qd[ok], v0[ok], atol=1e-12)
+    end = lspb_jax.evaluate_numpy(planned, planned.duration[:, None] - 1e-9)
+    np.testing.assert_allclose(end.q[:, 0][ok], points[..., -1, :][ok], atol=1e-7)
+    # 1 ns before the end the last blend is |a| x 1 ns from rest.
+    last = np.abs(planned.blend_accels[:, -1])
+    assert np.all(np.abs(end.qd[:, 0])[ok] <= 1.01 * last[ok] * 1e-9 + 1e-12)
+    t = np.linspace(0.0, float(np.max(planned.duration)), 2001)
+    q = lspb_jax.evaluate_numpy(planned, t).q
+    step = np.max(np.abs(np.diff(q, axis=-2)), axis=-2)  # no jumps: speed x dt at most
+    speed = np.max(np.abs(planned.linear_velocities), axis=-2) + np.abs(v0)
+    assert np.all(step[ok] <= 1.01 * speed[ok] * (t[1] - t[0]) + 1e-12)
+
+
+def test_plan_numpy_float32_agrees_with_the_jitted_plan_to_rounding():
+    rng = np.random.default_rng(7)
+    points = rng.uniform(-1, 1, (64, 5, 12)).astype(np.float32)
+    durations = rng.uniform(0.3, 1.5, (64, 4)).astype(np.float32)
+    accels = reference.feasible_accels(points, durations, 2.0).astype(np.float32)
+    fast = lspb_jax.plan_numpy(points, durations, accels)
+    jitted = jax.jit(lspb_jax.plan)(points, durations, accels)
+    assert fast.points.dtype == np.float32
+    np.testing.assert_array_equal(fast.feasible, np.asarray(jitted.feasible))
+    for name in ("blend_times", "linear_times", "linear_velocities", "anchor_positions"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(jitted, name), atol=1e-5)
+    t = np.linspace(-0.1, 6.1, 300, dtype=np.float32)
+    a, b = lspb_jax.evaluate_numpy(fast, t), lspb_jax.evaluate(jitted, t)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-5)
+    assert a.q.dtype == np.float32
+
+
+def test_plan_numpy_flags_a_bad_element_and_leaves_the_others():
+    rng = np.random.default_rng(1)
+    points = rng.uniform(-1, 1, (3, 4, 2))
+    durations = rng.uniform(0.5, 1.0, (3, 3))
+    accels = reference.feasible_accels(points, durations, 3.0)
+    clean = lspb_jax.plan_numpy(points, durations, accels)
+    bad_points, bad_durations = points.copy(), durations.copy()
+    bad_points[1, 2, 0] = np.nan
+    bad_durations[2, 0] = -1.0
+    with np.errstate(all="raise"):  # nothing warns either
+        flagged = lspb_jax.plan_numpy(bad_points, bad_durations, accels)
+    np.testing.assert_array_equal(flagged.feasible, [[True, True], [False, True], [False, False]])
+    for x, y in zip(clean, flagged, strict=True):
+        np.testing.assert_array_equal(x[0], y[0])
+    assert all(np.all(np.isfinite(x)) for x in flagged)
+
+
+def test_plan_numpy_shapes_and_broadcasting():
+    points = np.array([[0.0, 1.0], [1.0, -1.0], [2.0, 0.0]])  # (n=3, J=2)
+    planned = lspb_jax.plan_numpy(points, np.ones((4, 2)), 10)  # accels: a Python int
+    assert planned.batch_shape == (4,) and planned.points.dtype == np.float64
+    np.testing.assert_array_equal(planned.points[3], points)
+    with pytest.raises(ValueError, match=r"durations \(3,\) \(\.\.\., n-1\)"):
+        lspb_jax.plan_numpy(points, np.ones(3), 10.0)
+    with pytest.raises(ValueError, match="takes a plan of NumPy arrays"):
+        lspb_jax.evaluate_numpy(lspb_jax.plan(points, np.ones(2), 10.0), 0.5)
+    with pytest.raises(ValueError, match=r"t\[1\] = nan is not finite"):
+        lspb_jax.evaluate_numpy(planned, [0.0, np.nan])
+
+
+def test_c_mujoco_objective_compiles_nothing():
+    """The forward path of the ``"mujoco"`` backend plans, evaluates and scores in NumPy:
+    a fresh objective's first call starts no XLA compile (it started two before, 1.3-2.2 s
+    of a 64-setting sweep's 2.5-3.5 s on a 2-core CPU: BENCHMARKS.md section 10)."""
+    hand = mjx_hand.Hand.load()
+    task = mjx_hand.default_task(hand)
+    objective = mjx_hand.Objective.create(hand, task, backend="mujoco", lift_height=0.06)
+    compiles = []
+
+    def listen(event, duration, **_):
+        if "compile" in event:
+            compiles.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        evaluation = objective(task.durations[None], task.accels[None])
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert compiles == []
+    assert isinstance(evaluation.cost.total, np.ndarray)
+    assert evaluation.cost.total.dtype == np.float32
+    assert evaluation.feasible[0] and evaluation.success[0] == 1.0
