@@ -335,8 +335,8 @@ class Clock:
 
 
 def plot_profiles(path: str, plans: dict, title: str) -> None:
-    """q, qd, qdd of one plan per label (a Plan without batch dimensions each)."""
-    import jax
+    """q, qd, qdd of one plan per label (a Plan without batch dimensions each), sampled in
+    NumPy (``lspb_jax.evaluate_numpy``: nothing to compile for a plot)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -347,7 +347,8 @@ def plot_profiles(path: str, plans: dict, title: str) -> None:
     fig, axes = plt.subplots(3, len(plans), sharex=True, squeeze=False, figsize=(5 * len(plans), 7))
     for c, (label, plan) in enumerate(plans.items()):
         t = np.linspace(0, float(plan.duration) + 0.05, 300, dtype=np.float32)
-        sample = jax.device_get(lspb_jax.evaluate(plan, t))
+        host = lspb_jax.Plan(*(np.asarray(x) for x in plan))
+        sample = lspb_jax.evaluate_numpy(host, t.astype(host.points.dtype))
         for r, (values, unit) in enumerate(
             zip(sample, ("q [rad]", "qd [rad/s]", "qdd [rad/s$^2$]"), strict=True)
         ):

@@ -190,9 +190,9 @@ def plot(folder, result, best, rollouts, rows, task, forward, tuned_u):
     fig.savefig(os.path.join(folder, "tuning.png"), dpi=110)
     plt.close(fig)
     durations, accels = forward.decode(tuned_u[None])
-    plans = {
-        "default": lspb_jax.plan(task.points, task.durations, task.accels),
-        "tuned": lspb_jax.plan(task.points, durations[0], accels[0]),
+    plans = {  # in NumPy: nothing to compile for the plot (both are feasible by construction)
+        "default": lspb_jax.plan_numpy(task.points, task.durations, task.accels),
+        "tuned": lspb_jax.plan_numpy(task.points, durations[0], accels[0]),
     }
     joints = task.points.shape[1] - 1
     _common.plot_profiles(

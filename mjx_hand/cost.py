@@ -56,6 +56,10 @@ unbounded.
 ``diverged_penalty`` with zero gradient (20 with ``smooth``, 1e3 without).
 ``Cost.drift`` is the unsmoothed drift [m] between arrival and the end, to
 report success beside the cost.
+
+The cost runs in JAX when any input is a JAX array (under ``jit`` and
+``grad``), and in NumPy when all are NumPy arrays (the C MuJoCo backend's
+scoring: nothing to compile, no gradient): the same expressions either way.
 """
 
 from __future__ import annotations
