@@ -67,8 +67,12 @@ class Space(NamedTuple):
     def decode(self, u):
         """(..., D) unit coordinates -> (durations (..., n-1), accels (..., n, J)).
 
-        Coordinates outside [0, 1] are outside the box: they decode to NaN (flagged, not
-        raised, so it works under jit); the search methods refuse such starts."""
+        Coordinates outside [0, 1] are outside the box: a ValueError names the first one
+        when ``u`` is concrete; under jit nothing is checked, and they decode by the same
+        formulas to settings outside the box (NaN where a blend factor falls below its floor
+        ``1 + 0.05``)."""
+        if _validate.is_concrete(u):
+            _check_unit("u", u)
         u = jnp.asarray(u)
         if u.shape[-1:] != (self.dims,):  # static, so checked under jit too
             raise ValueError(f"u has shape {u.shape}; its last axis must be the {self.dims} dims")
@@ -135,15 +139,20 @@ def _check_call(space: Space, u=None, what: str = "start", **counts) -> None:
         raise ValueError(
             f"{what} has shape {np.shape(u)}; its last axis must be the space's {space.dims} dims"
         )
-    if u is not None:  # unit coordinates: in [0, 1], every one
-        values = np.asarray(u, np.float64)
-        bad = ~(np.isfinite(values) & (values >= 0.0) & (values <= 1.0))
-        index = _validate.first_index(bad)
-        if index is not None:
-            raise ValueError(
-                f"{_validate.element(what, index)} = {values[index]} must be a unit coordinate "
-                "in [0, 1]"
-            )
+    if u is not None:
+        _check_unit(what, u)
+
+
+def _check_unit(name: str, u) -> None:
+    """A ValueError naming the first of ``u``'s unit coordinates outside [0, 1] (or NaN)."""
+    values = np.asarray(u, np.float64)
+    bad = ~(np.isfinite(values) & (values >= 0.0) & (values <= 1.0))
+    index = _validate.first_index(bad)
+    if index is not None:
+        raise ValueError(
+            f"{_validate.element(name, index)} = {values[index]} must be a unit coordinate "
+            f"in [0, 1]{_validate.more(bad)}"
+        )
 
 
 def _inverse_softplus(y):

@@ -200,6 +200,10 @@ def test_search_entry_points(setup):
            search.cross_entropy, evaluate, space, 2, 32, start=np.zeros(2))  # fmt: skip
     raises(re.escape("u has shape (4, 3); its last axis must be the 38 dims"), space.decode,
            np.zeros((4, 3)))  # fmt: skip
+    outside = np.full((2, 38), 0.5)  # it decoded to NaN or to settings outside the box
+    outside[1, 7], outside[1, 9] = 1.2, -0.5
+    raises(re.escape("u[1, 7] = 1.2 must be a unit coordinate in [0, 1] (and 1 more)"),
+           space.decode, outside)  # fmt: skip
     narrow = space._replace(accel_range=(1.0, 8.0))
     raises(re.escape("accel_range = (1.0, 8.0) must satisfy 1.05 < low < high"),
            search.random_search, evaluate, narrow, 2, 4)  # fmt: skip
