@@ -29,8 +29,9 @@ def float_dtype(*values):
     return jnp.result_type(*arrays, 0.0)
 
 
-def as_float_array(value, name: str, dtype) -> jax.Array:
-    """Convert to a floating JAX array, rejecting integer and boolean arrays.
+def as_float_array(value, name: str, dtype, xp=jnp) -> jax.Array:
+    """Convert to a floating array of ``xp`` (``jax.numpy`` or NumPy), rejecting integer,
+    boolean and complex arrays and anything that is not numbers.
 
     Python scalars and lists are accepted (``accels=2`` means 2.0); a typed
     integer array is almost always a mistake (degrees truncated to ints, an
@@ -42,9 +43,25 @@ def as_float_array(value, name: str, dtype) -> jax.Array:
             f"{name} has dtype {value.dtype}; pass floating-point values "
             f"(for example {name}.astype(float))"
         )
-    if kind is None and not isinstance(value, numbers.Real | Sequence | np.ndarray):
+    if (
+        kind is None
+        and not isinstance(value, numbers.Real | Sequence | np.ndarray)
+        or (isinstance(value, str | bytes))
+    ):
         raise ValueError(f"{name} must be an array of floats, got {type(value).__name__}")
-    return jnp.asarray(value, dtype=dtype)
+    if kind is None and xp is np:  # a list: its elements must be numbers too
+        value = np.asarray(value)
+        if value.dtype.kind not in "fiu":
+            raise ValueError(f"{name} must be an array of floats, got {value.dtype} values")
+    return xp.asarray(value, dtype=dtype)
+
+
+def numpy_float_dtype(*values):
+    """The floating dtype NumPy computes ``values`` in: Python numbers do not widen arrays
+    (NEP 50), integers alone give float64."""
+    arrays = [v if isinstance(v, numbers.Real) else np.asarray(v) for v in values]
+    dtype = np.result_type(*arrays)
+    return dtype if dtype.kind == "f" else np.dtype(np.float64)
 
 
 def format_index(index: Sequence[int]) -> str:

@@ -22,6 +22,7 @@ reference and the path on every other backend.
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
@@ -46,12 +47,24 @@ def evaluate(plan: Plan, t: ArrayLike) -> Sample:
       zero velocity. Infeasible joints (``~plan.feasible``) give finite,
       meaningless values.
     """
-    t = _validate.as_float_array(t, "t", plan.points.dtype)
+    t = _times(plan, t, jnp)
+    if t.ndim == 0:  # a scalar time: as one sample
+        return jax.tree.map(lambda x: x[..., 0, :], evaluate(plan, t[None]))
+    if evaluate_kernel.supported(plan, t):
+        return _evaluate_on_grid(plan, t)
+    return select_chain(plan, t)
+
+
+def _times(plan: Plan, t, xp):
+    """``t`` as a float array of ``xp`` in the plan's dtype: 0-d for a scalar, else
+    ``(..., T)`` with as many leading dimensions as the plan's batch; ValueErrors for
+    integer times, non-finite concrete ones and batch shapes that do not fit."""
+    t = _validate.as_float_array(t, "t", plan.points.dtype, xp)
     batch = plan.batch_shape
     if _validate.is_concrete(t):
         _validate.check_finite("t", t)
     if t.ndim == 0:
-        return jax.tree.map(lambda x: x[..., 0, :], evaluate(plan, t[None]))
+        return t
     if t.ndim - 1 > len(batch):
         raise ValueError(
             f"t has shape {t.shape}; expected (T,) or (..., T) with batch dimensions "
@@ -64,9 +77,7 @@ def evaluate(plan: Plan, t: ArrayLike) -> Sample:
         raise ValueError(
             f"t has batch dimensions {t.shape[:-1]} that do not broadcast with the plan's {batch}"
         ) from None
-    if evaluate_kernel.supported(plan, t):
-        return _evaluate_on_grid(plan, t)
-    return select_chain(plan, t)
+    return t
 
 
 @jax.custom_jvp
@@ -124,25 +135,14 @@ select_chain = jax.jit(_select_chain)
 
 def evaluate_numpy(plan: Plan, t: ArrayLike) -> Sample:
     """:func:`evaluate` on the host in NumPy, for a plan of NumPy arrays
-    (:func:`lspb_jax.plan_numpy`): the same arithmetic, no compile.
+    (:func:`lspb_jax.plan_numpy`): the same arithmetic and checks, no compile.
 
-    ``t``: ``(T,)``, ``(..., T)`` or a scalar, as for :func:`evaluate`, in the plan's dtype.
-    Returns ``Sample`` of NumPy arrays.
+    ``t``: ``(T,)``, ``(..., T)`` or a scalar, as for :func:`evaluate`, taken in the
+    plan's dtype. Returns ``Sample`` of NumPy arrays.
     """
-    leaves = [x for x in plan if x is not None]
-    if any(isinstance(x, jax.Array) for x in leaves):
+    if any(isinstance(x, jax.Array) for x in plan):
         raise ValueError("evaluate_numpy takes a plan of NumPy arrays (lspb_jax.plan_numpy)")
-    t = np.asarray(t, plan.points.dtype)
-    if not np.all(np.isfinite(t)):
-        _validate.check_finite("t", t)
-    if t.ndim == 0:
-        sample = evaluate_numpy(plan, t[None])
-        return Sample(*(x[..., 0, :] for x in sample))
-    batch = plan.batch_shape
-    if t.ndim - 1 > len(batch):
-        raise ValueError(
-            f"t has shape {t.shape}; expected (T,) or (..., T) with batch dimensions "
-            f"broadcastable to the plan's {batch}"
-        )
-    t = t.reshape((1,) * (len(batch) + 1 - t.ndim) + t.shape)
-    return _select_chain(plan, t)
+    times = _times(plan, t, np)
+    if times.ndim == 0:
+        return Sample(*(x[..., 0, :] for x in evaluate_numpy(plan, times[None])))
+    return _select_chain(plan, times)

@@ -395,49 +395,37 @@ def plan_numpy(
 
     For forward work where JAX's compile would cost more than the plans (a C MuJoCo
     sweep of a few dozen settings plans in well under a millisecond). Arguments
-    as :func:`plan` (no ``exact``); they broadcast together. Values are flagged as
-    under ``jax.jit``, never raised: an infeasible joint or a non-finite or
-    non-positive input is ``False`` in ``plan.feasible`` and its outputs are finite
-    and meaningless. The dtype is the inputs' (float64 for integers); in float32
-    the results match :func:`plan` to rounding (NumPy and XLA may round an
-    operation differently).
+    as :func:`plan` (no ``exact``), with the same shape and type checks (a
+    ``ValueError`` naming the argument). Values are flagged as under ``jax.jit``,
+    never raised: an infeasible joint or a non-finite or non-positive input is
+    ``False`` in ``plan.feasible`` and its outputs are finite and meaningless.
+    The dtype is NumPy's promotion of the inputs (a Python number does not widen
+    a float32 array; Python numbers alone give float64); in float32 the results
+    match :func:`plan` to rounding (NumPy and XLA may round an operation
+    differently).
 
     Returns:
       A :class:`Plan` of NumPy arrays; :func:`lspb_jax.evaluate_numpy` samples it.
     """
-    given = [np.asarray(x) for x in (points, durations, accels, initial_velocity) if x is not None]
-    dtype = np.result_type(*given)
-    dtype = dtype if dtype.kind == "f" else np.dtype(np.float64)
-    points, durations, accels = (np.asarray(x, dtype) for x in (points, durations, accels))
-    if points.ndim < 2 or points.shape[-2] < 2 or durations.shape[-1:] != (points.shape[-2] - 1,):
-        raise ValueError(
-            f"points {points.shape} must be (..., n, J) with n >= 2 and durations "
-            f"{durations.shape} (..., n-1)"
-        )
-    n, joints = points.shape[-2:]
-    shapes = [points.shape[:-2], durations.shape[:-1], accels.shape[:-2]]
-    if initial_velocity is not None:
-        initial_velocity = np.asarray(initial_velocity, dtype)
-        shapes.append(initial_velocity.shape[:-1])
-    batch = np.broadcast_shapes(*shapes)
-    points = np.broadcast_to(points, (*batch, n, joints))
-    accels = np.broadcast_to(accels, (*batch, n, joints))
-    durations = np.broadcast_to(durations, (*batch, n - 1))
-    if initial_velocity is not None:
-        initial_velocity = np.broadcast_to(initial_velocity, (*batch, joints))
+    given = [x for x in (points, durations, accels, initial_velocity) if x is not None]
+    dtype = _validate.numpy_float_dtype(*given)
+    points, durations, accels, initial_velocity, _ = _prepare(
+        points, durations, accels, initial_velocity, xp=np, dtype=dtype
+    )
     with np.errstate(all="ignore"):  # flagged inputs compute on stand-ins
         return _plan_arrays(points, durations, accels, initial_velocity)
 
 
-def _prepare(points, durations, accels, initial_velocity=None):
-    """Check structure (always) and values (when concrete); broadcast to full shapes."""
+def _prepare(points, durations, accels, initial_velocity=None, *, xp=jnp, dtype=None):
+    """Check structure (always) and, for JAX (``xp``), values when concrete; broadcast to
+    full shapes. With NumPy, values are left to the planner's flags."""
     given = [x for x in (points, durations, accels, initial_velocity) if x is not None]
-    dtype = _validate.float_dtype(*given)
-    points = _validate.as_float_array(points, "points", dtype)
-    durations = _validate.as_float_array(durations, "durations", dtype)
-    accels = _validate.as_float_array(accels, "accels", dtype)
+    dtype = _validate.float_dtype(*given) if dtype is None else dtype
+    points = _validate.as_float_array(points, "points", dtype, xp)
+    durations = _validate.as_float_array(durations, "durations", dtype, xp)
+    accels = _validate.as_float_array(accels, "accels", dtype, xp)
     if initial_velocity is not None:
-        initial_velocity = _validate.as_float_array(initial_velocity, "initial_velocity", dtype)
+        initial_velocity = _validate.as_float_array(initial_velocity, "initial_velocity", dtype, xp)
     if points.ndim < 2 or points.shape[-2] < 2:
         raise ValueError(
             f"points must have shape (..., n, J) with n >= 2 via points; got shape {points.shape}"
@@ -466,22 +454,23 @@ def _prepare(points, durations, accels, initial_velocity=None):
             "broadcast together"
         ) from None
     originals = {"points": points.shape, "durations": durations.shape, "accels": accels.shape}
-    for name, value in (("points", points), ("durations", durations), ("accels", accels)):
-        if _validate.is_concrete(value):  # each argument alone: any of them may be traced
-            _validate.check_finite(name, value)
-    if _validate.is_concrete(durations):
-        _validate.check_positive("durations", durations, "a segment duration")
-    if _validate.is_concrete(accels):
-        _validate.check_positive("accels", accels, "an acceleration magnitude")
-    if initial_velocity is not None and _validate.is_concrete(initial_velocity):
-        _validate.check_finite("initial_velocity", initial_velocity)
+    if xp is jnp:  # with NumPy the planner flags values instead
+        for name, value in (("points", points), ("durations", durations), ("accels", accels)):
+            if _validate.is_concrete(value):  # each argument alone: any of them may be traced
+                _validate.check_finite(name, value)
+        if _validate.is_concrete(durations):
+            _validate.check_positive("durations", durations, "a segment duration")
+        if _validate.is_concrete(accels):
+            _validate.check_positive("accels", accels, "an acceleration magnitude")
+        if initial_velocity is not None and _validate.is_concrete(initial_velocity):
+            _validate.check_finite("initial_velocity", initial_velocity)
     full = (*batch, n, joints)
     if initial_velocity is not None:
-        initial_velocity = jnp.broadcast_to(initial_velocity, (*batch, joints))
+        initial_velocity = xp.broadcast_to(initial_velocity, (*batch, joints))
     return (
-        jnp.broadcast_to(points, full),
-        jnp.broadcast_to(durations, (*batch, n - 1)),
-        jnp.broadcast_to(accels, full),
+        xp.broadcast_to(points, full),
+        xp.broadcast_to(durations, (*batch, n - 1)),
+        xp.broadcast_to(accels, full),
         initial_velocity,
         originals,
     )

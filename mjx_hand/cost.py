@@ -253,8 +253,12 @@ def grasp_cost(
     weights = check_weights(dict(DEFAULT_WEIGHTS, **(weights or {})))
     xp = namespace(plan.duration, *result, targets, arrival_time)
     ops = _JAX_OPS if xp is jnp else _NUMPY_OPS
-    targets = xp.asarray(targets)
-    end = plan.duration if arrival_time is None else xp.asarray(arrival_time)
+
+    def side(x):  # a side input; in NumPy in the rollout's dtype, as jnp.asarray gives it
+        return xp.asarray(x) if xp is jnp else np.asarray(x, result.fingertips.dtype)
+
+    targets = side(targets)
+    end = plan.duration if arrival_time is None else side(arrival_time)
     end = xp.broadcast_to(end, plan.duration.shape)[..., None]  # (..., 1)
     time = result.time.reshape((1,) * (end.ndim - 1) + result.time.shape)  # (1.., K)
     if smooth:
@@ -310,11 +314,11 @@ def grasp_cost(
         local = _rotate_inverse(quat, tips - centre)  # (..., F, 3) in the object body's frame
         batch = plan.duration.shape
         if object_geom_pos is not None:  # then in the geom's frame
-            local = local - xp.broadcast_to(xp.asarray(object_geom_pos), (*batch, 3))[..., None, :]
+            local = local - xp.broadcast_to(side(object_geom_pos), (*batch, 3))[..., None, :]
         if object_geom_quat is not None:
-            geom_quat = xp.broadcast_to(xp.asarray(object_geom_quat), (*batch, 4))
+            geom_quat = xp.broadcast_to(side(object_geom_quat), (*batch, 4))
             local = _rotate_inverse(geom_quat[..., None, :], local)
-        size = xp.broadcast_to(xp.asarray(object_size), (*batch, 3))
+        size = xp.broadcast_to(side(object_size), (*batch, 3))
         gap = signed_distance(local, size[..., None, :], object_shape)
         gap = reach_scale * ops.softplus(gap / reach_scale)
         reach = xp.mean(saturate(xp.square(gap), gap_scale), axis=-1)
@@ -335,6 +339,9 @@ def grasp_cost(
     total = xp.where(
         result.diverged, ops.stop_gradient(xp.full_like(total, diverged_penalty)), total
     )
+    if xp is np:  # arrays, not NumPy scalars, for an unbatched rollout too
+        total, drift = np.asarray(total), np.asarray(drift)
+        terms = {name: np.asarray(value) for name, value in terms.items()}
     return Cost(total, terms, drift)
 
 

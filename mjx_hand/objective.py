@@ -287,7 +287,7 @@ class Objective:
             points = self.points if points is None else points
             lift = lambda x: x[None] if hasattr(x, "shape") else np.asarray(x)[None]  # noqa: E731
             one = self(*(lift(x) for x in (durations, accels, points)))
-            return jax.tree.map(lambda x: x[0], one)
+            return jax.tree.map(lambda x: x[0, ...], one)  # 0-d arrays, NumPy's too
         if self.forward_backend == "mujoco":
             n, J = self.points.shape
             points = self.points if points is None else points

@@ -145,12 +145,13 @@ def _check_call(space: Space, u=None, what: str = "start", **counts) -> None:
 
 def _check_unit(name: str, u) -> None:
     """A ValueError naming the first of ``u``'s unit coordinates outside [0, 1] (or NaN)."""
-    values = np.asarray(u, np.float64)
+    given = np.asarray(u)
+    values = given.astype(np.float64)
     bad = ~(np.isfinite(values) & (values >= 0.0) & (values <= 1.0))
     index = _validate.first_index(bad)
     if index is not None:
         raise ValueError(
-            f"{_validate.element(name, index)} = {values[index]} must be a unit coordinate "
+            f"{_validate.element(name, index)} = {given[index]!s} must be a unit coordinate "
             f"in [0, 1]{_validate.more(bad)}"
         )
 

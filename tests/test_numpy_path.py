@@ -1,6 +1,9 @@
 """The planner in NumPy (``lspb_jax.plan_numpy``, ``evaluate_numpy``) and the C MuJoCo
 objective that uses it: the float64 reference's answers, flags instead of errors, no compile."""
 
+import dataclasses
+import re
+
 import jax
 import numpy as np
 import pytest
@@ -116,17 +119,36 @@ def test_plan_numpy_flags_a_bad_element_and_leaves_the_others():
     assert all(np.all(np.isfinite(x)) for x in flagged)
 
 
-def test_plan_numpy_shapes_and_broadcasting():
+def test_plan_numpy_shapes_types_and_broadcasting():
     points = np.array([[0.0, 1.0], [1.0, -1.0], [2.0, 0.0]])  # (n=3, J=2)
     planned = lspb_jax.plan_numpy(points, np.ones((4, 2)), 10)  # accels: a Python int
     assert planned.batch_shape == (4,) and planned.points.dtype == np.float64
     np.testing.assert_array_equal(planned.points[3], points)
-    with pytest.raises(ValueError, match=r"durations \(3,\) \(\.\.\., n-1\)"):
-        lspb_jax.plan_numpy(points, np.ones(3), 10.0)
+    # A Python number does not widen float32 arrays (it did: the plan came out float64).
+    single = lspb_jax.plan_numpy(points.astype(np.float32), np.ones(2, np.float32), 10.0)
+    assert single.points.dtype == np.float32
+    assert lspb_jax.evaluate_numpy(single, 0.5).q.dtype == np.float32
+    # The same checks as plan: shapes and types refused by name (None became NaN and
+    # flagged every joint; a string was parsed; complex lost its imaginary part).
+    for args, message in [
+        ((points, np.ones(3), 10.0), "durations must have shape (..., n-1) = (..., 2)"),
+        ((points, np.ones(2), np.ones((2, 2))), "accels (2, 2) (broadcastable to (..., n, J))"),
+        ((points, np.ones(2), None), "accels must be an array of floats, got NoneType"),
+        ((points, [1.0, None], 10.0), "durations must be an array of floats, got object values"),
+        ((points, np.ones(2), "20"), "accels must be an array of floats, got str"),
+        ((points, np.ones(2), np.full(3, 10 + 1j)), "accels has dtype complex128"),
+        ((points > 0, np.ones(2), 10.0), "points has dtype bool"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(message)):
+            lspb_jax.plan_numpy(*args)
     with pytest.raises(ValueError, match="takes a plan of NumPy arrays"):
         lspb_jax.evaluate_numpy(lspb_jax.plan(points, np.ones(2), 10.0), 0.5)
     with pytest.raises(ValueError, match=r"t\[1\] = nan is not finite"):
         lspb_jax.evaluate_numpy(planned, [0.0, np.nan])
+    with pytest.raises(ValueError, match=re.escape("t has batch dimensions (2,) that do not")):
+        lspb_jax.evaluate_numpy(planned, np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="t has dtype int64"):
+        lspb_jax.evaluate_numpy(planned, np.arange(3))
 
 
 def test_c_mujoco_objective_compiles_nothing():
@@ -151,3 +173,16 @@ def test_c_mujoco_objective_compiles_nothing():
     assert isinstance(evaluation.cost.total, np.ndarray)
     assert evaluation.cost.total.dtype == np.float32
     assert evaluation.feasible[0] and evaluation.success[0] == 1.0
+    # One setting: 0-d arrays (not NumPy scalars), as a batch's fields are arrays.
+    one = objective(task.durations, task.accels)
+    for field in (one.cost.total, one.feasible, one.success, *one.cost.terms.values()):
+        assert isinstance(field, np.ndarray) and field.shape == ()
+    np.testing.assert_array_equal(one.cost.total, evaluation.cost.total[0])
+    # float64 targets (an Objective built directly, not by create) still score in float32,
+    # as on MJX (the cost was float64, every term promoted by the targets).
+    wide = dataclasses.replace(objective, targets=np.asarray(objective.targets, np.float64))
+    scored = wide(task.durations[None], task.accels[None])
+    assert {x.dtype for x in (scored.cost.total, *scored.cost.terms.values())} == {
+        np.dtype(np.float32)
+    }
+    np.testing.assert_allclose(scored.cost.total, evaluation.cost.total, rtol=1e-6)
