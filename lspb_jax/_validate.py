@@ -29,9 +29,10 @@ def float_dtype(*values):
     return jnp.result_type(*arrays, 0.0)
 
 
-def as_float_array(value, name: str, dtype, xp=jnp) -> jax.Array:
-    """Convert to a floating array of ``xp`` (``jax.numpy`` or NumPy), rejecting integer,
-    boolean and complex arrays and anything that is not numbers.
+def floats(value, name: str):
+    """``value`` if it holds floating-point numbers (lists and tuples as NumPy arrays);
+    a ValueError naming ``name`` for integer, boolean or complex arrays and for anything
+    that is not numbers.
 
     Python scalars and lists are accepted (``accels=2`` means 2.0); a typed
     integer array is almost always a mistake (degrees truncated to ints, an
@@ -43,17 +44,23 @@ def as_float_array(value, name: str, dtype, xp=jnp) -> jax.Array:
             f"{name} has dtype {value.dtype}; pass floating-point values "
             f"(for example {name}.astype(float))"
         )
-    if (
-        kind is None
-        and not isinstance(value, numbers.Real | Sequence | np.ndarray)
-        or (isinstance(value, str | bytes))
+    if kind is None and (
+        isinstance(value, str | bytes)
+        or not isinstance(value, numbers.Real | Sequence | np.ndarray)
     ):
         raise ValueError(f"{name} must be an array of floats, got {type(value).__name__}")
-    if kind is None and xp is np:  # a list: its elements must be numbers too
+    if kind is None and isinstance(value, Sequence):  # its elements must be numbers too
         value = np.asarray(value)
         if value.dtype.kind not in "fiu":
             raise ValueError(f"{name} must be an array of floats, got {value.dtype} values")
-    return xp.asarray(value, dtype=dtype)
+        if value.dtype.kind != "f":  # Python ints in a list: numbers, as a Python int is
+            value = value.astype(np.float64)
+    return value
+
+
+def as_float_array(value, name: str, dtype, xp=jnp) -> jax.Array:
+    """:func:`floats`, converted to an array of ``xp`` (``jax.numpy`` or NumPy) in ``dtype``."""
+    return xp.asarray(floats(value, name), dtype=dtype)
 
 
 def numpy_float_dtype(*values):

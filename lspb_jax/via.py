@@ -407,7 +407,15 @@ def plan_numpy(
     Returns:
       A :class:`Plan` of NumPy arrays; :func:`lspb_jax.evaluate_numpy` samples it.
     """
-    given = [x for x in (points, durations, accels, initial_velocity) if x is not None]
+    given = [
+        _validate.floats(x, name)
+        for x, name in zip(
+            (points, durations, accels, initial_velocity),
+            ("points", "durations", "accels", "initial_velocity"),
+            strict=True,
+        )
+        if x is not None
+    ]
     dtype = _validate.numpy_float_dtype(*given)
     points, durations, accels, initial_velocity, _ = _prepare(
         points, durations, accels, initial_velocity, xp=np, dtype=dtype
@@ -419,6 +427,12 @@ def plan_numpy(
 def _prepare(points, durations, accels, initial_velocity=None, *, xp=jnp, dtype=None):
     """Check structure (always) and, for JAX (``xp``), values when concrete; broadcast to
     full shapes. With NumPy, values are left to the planner's flags."""
+    points, durations, accels = (
+        _validate.floats(x, name)
+        for x, name in ((points, "points"), (durations, "durations"), (accels, "accels"))
+    )
+    if initial_velocity is not None:
+        initial_velocity = _validate.floats(initial_velocity, "initial_velocity")
     given = [x for x in (points, durations, accels, initial_velocity) if x is not None]
     dtype = _validate.float_dtype(*given) if dtype is None else dtype
     points = _validate.as_float_array(points, "points", dtype, xp)

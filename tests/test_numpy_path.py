@@ -2,6 +2,7 @@
 objective that uses it: the float64 reference's answers, flags instead of errors, no compile."""
 
 import dataclasses
+import itertools
 import re
 
 import jax
@@ -128,19 +129,28 @@ def test_plan_numpy_shapes_types_and_broadcasting():
     single = lspb_jax.plan_numpy(points.astype(np.float32), np.ones(2, np.float32), 10.0)
     assert single.points.dtype == np.float32
     assert lspb_jax.evaluate_numpy(single, 0.5).q.dtype == np.float32
-    # The same checks as plan: shapes and types refused by name (None became NaN and
-    # flagged every joint; a string was parsed; complex lost its imaginary part).
-    for args, message in [
-        ((points, np.ones(3), 10.0), "durations must have shape (..., n-1) = (..., 2)"),
-        ((points, np.ones(2), np.ones((2, 2))), "accels (2, 2) (broadcastable to (..., n, J))"),
-        ((points, np.ones(2), None), "accels must be an array of floats, got NoneType"),
-        ((points, [1.0, None], 10.0), "durations must be an array of floats, got object values"),
-        ((points, np.ones(2), "20"), "accels must be an array of floats, got str"),
-        ((points, np.ones(2), np.full(3, 10 + 1j)), "accels has dtype complex128"),
-        ((points > 0, np.ones(2), 10.0), "points has dtype bool"),
-    ]:
+    # The same checks as plan: shapes and types refused by name (plan_numpy turned None
+    # into NaN, parsed a string and dropped complex parts; plan raised TypeErrors for
+    # None in a list and for a string).
+    for fn, (args, message) in itertools.product(
+        (lspb_jax.plan, lspb_jax.plan_numpy),
+        [
+            ((points, np.ones(3), 10.0), "durations must have shape (..., n-1) = (..., 2)"),
+            ((points, np.ones(2), np.ones((2, 2))), "accels (2, 2) (broadcastable to (..., n, J))"),
+            ((points, np.ones(2), None), "accels must be an array of floats, got NoneType"),
+            (
+                (points, [1.0, None], 10.0),
+                "durations must be an array of floats, got object values",
+            ),
+            ((points, np.ones(2), "20"), "accels must be an array of floats, got str"),
+            ((points, np.ones(2), np.full(3, 10 + 1j)), "accels has dtype complex128"),
+            ((points > 0, np.ones(2), 10.0), "points has dtype bool"),
+        ],
+    ):
         with pytest.raises(ValueError, match=re.escape(message)):
-            lspb_jax.plan_numpy(*args)
+            fn(*args)
+    # Python ints in lists are numbers, as a Python int is.
+    assert lspb_jax.plan_numpy([[0, 1], [1, 2]], [1], 10).feasible.all()
     with pytest.raises(ValueError, match="takes a plan of NumPy arrays"):
         lspb_jax.evaluate_numpy(lspb_jax.plan(points, np.ones(2), 10.0), 0.5)
     with pytest.raises(ValueError, match=r"t\[1\] = nan is not finite"):
