@@ -145,4 +145,55 @@ def evaluate_numpy(plan: Plan, t: ArrayLike) -> Sample:
     times = _times(plan, t, np)
     if times.ndim == 0:
         return Sample(*(x[..., 0, :] for x in evaluate_numpy(plan, times[None])))
+    grid = times.reshape(-1)
+    if grid.size == times.shape[-1] and np.all(grid[1:] >= grid[:-1]):
+        return _on_ascending_grid(plan, grid)
     return _select_chain(plan, times)
+
+
+def _on_ascending_grid(plan: Plan, t: np.ndarray, chunk: int = 1024) -> Sample:
+    """:func:`_select_chain` in NumPy for one ascending grid ``t (T,)``, bit for bit, in
+    fewer passes: each sample's segment by counting, then one gather per coefficient
+    (the chain's 4 selects per segment cost 10x XLA's time at B=4096).
+
+    The chain takes the last segment whose start is ``<= t``. With the suffix minima
+    ``m_s = min(starts[s:])``, nondecreasing in ``s``, that is the number of ``m_s <= t``
+    minus one, for starts in any order. Row 0 of each coefficient table is the chain's
+    value before every segment (the first point, at rest, anchored at 0); row ``S + 1``
+    is its value from ``duration`` on (the last point, at rest), where the chain's
+    ``u = 0`` and this path's ``u = t`` give the same bits (both multiply zeros, and
+    ``t > 0`` there).
+    """
+    batch, T = plan.batch_shape, t.shape[0]
+    flat = [x.reshape(-1, *x.shape[len(batch) :]) for x in plan]
+    flat = Plan(*flat)
+    B, S, J = flat.segment_start_times.shape
+    out = [np.empty((B, T, J), flat.points.dtype) for _ in range(3)]
+    times = t[None, :, None]
+    for begin in range(0, B, chunk):  # bounded temporaries
+        rows = slice(begin, min(begin + chunk, B))
+        starts = flat.segment_start_times[rows]
+        b = starts.shape[0]
+        suffix_min = np.minimum.accumulate(starts[:, ::-1], axis=1)[:, ::-1]
+        count = np.zeros((b, T, J), np.int8)
+        for s in range(S):
+            count += times >= suffix_min[:, s : s + 1, :]
+        count[np.broadcast_to(times >= flat.duration[rows, None, None], count.shape)] = S + 1
+        index = count.astype(np.intp) * J  # (int8 would overflow)
+        index += np.arange(b)[:, None, None] * ((S + 2) * J) + np.arange(J)
+
+        def gather(first, segments, last, index=index):
+            table = np.concatenate([first, segments, last], axis=1)  # (b, S + 2, J)
+            return np.take(table.reshape(-1), index)
+
+        zero = np.zeros((b, 1, J), flat.points.dtype)
+        points = flat.points[rows]
+        anchor = gather(zero, flat.anchor_times[rows], zero)
+        position = gather(points[:, :1], flat.anchor_positions[rows], points[:, -1:])
+        velocity = gather(zero, flat.anchor_velocities[rows], zero)
+        accel = gather(zero, flat.segment_accels[rows], zero)
+        u = times - anchor
+        out[0][rows] = position + u * (velocity + 0.5 * accel * u)
+        out[1][rows] = velocity + accel * u
+        out[2][rows] = accel
+    return Sample(*(x.reshape(*batch, T, J) for x in out))

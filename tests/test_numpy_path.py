@@ -2,6 +2,7 @@
 objective that uses it: the float64 reference's answers, flags instead of errors, no compile."""
 
 import dataclasses
+import importlib
 import itertools
 import re
 
@@ -84,6 +85,26 @@ def test_plan_numpy_from_a_moving_start(inputs):
     step = np.max(np.abs(np.diff(q, axis=-2)), axis=-2)  # no jumps: speed x dt at most
     speed = np.max(np.abs(planned.linear_velocities), axis=-2) + np.abs(v0)
     assert np.all(step[ok] <= 1.01 * speed[ok] * (t[1] - t[0]) + 1e-12)
+
+
+@given(plan_inputs(feasible=False, batch_shapes=[(), (3,), (2, 3)]))
+def test_evaluate_numpy_on_a_grid_is_the_select_chain_bit_for_bit(inputs):
+    """The ascending-grid path (count each sample's segment, then gather) against the
+    select chain it replaces, in float32, on plans with overlapping (infeasible) blends
+    too, at times before 0, after the end, and exactly at segment starts."""
+    points, durations, accels = (x.astype(np.float32) for x in inputs)
+    planned = lspb_jax.plan_numpy(points, durations, accels)
+    starts = np.unique(planned.segment_start_times)
+    rng = np.random.default_rng(points.size)
+    extra = rng.uniform(-0.2, float(np.max(planned.duration)) + 0.3, 50).astype(np.float32)
+    t = np.sort(np.concatenate([starts[:40], extra, planned.duration.reshape(-1)]))
+    fast = lspb_jax.evaluate_numpy(planned, t)
+    shaped = t.reshape((1,) * len(planned.batch_shape) + t.shape)
+    chain = importlib.import_module("lspb_jax.evaluate")._select_chain(planned, shaped)
+    for x, y in zip(fast, chain, strict=True):
+        np.testing.assert_array_equal(x, y)
+    unsorted = lspb_jax.evaluate_numpy(planned, t[::-1])  # the select chain itself
+    np.testing.assert_array_equal(unsorted.q[..., ::-1, :], fast.q)
 
 
 def test_plan_numpy_float32_agrees_with_the_jitted_plan_to_rounding():
