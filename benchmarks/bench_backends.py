@@ -120,7 +120,9 @@ def main(argv=None):
             def backend_call(d=durations, a=accels):
                 return on["mujoco"](d, a).cost.total
 
-            cpu_first = timed(backend_call)[1]  # its programs compile here
+            cpu_first = timed(backend_call)[
+                1
+            ]  # the first call: builds the recording model (nothing compiles)
             raw_call()  # the pool's threads and pages warm
             raws, cpus = alternating(raw_call, backend_call, args.repeats)
             raw, cpu = float(np.min(raws)), float(np.min(cpus))

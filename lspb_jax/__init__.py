@@ -5,8 +5,8 @@ ch. 7): single segments, Craig's via-point method, evaluation at any time, a
 real-time reference generator, and a feasibility-preserving parametrization
 for gradient-based tuning. Everything is a pure function over pytrees and
 works under ``jax.jit``, ``jax.vmap`` and ``jax.grad``. :func:`plan_numpy` and
-:func:`evaluate_numpy` run the same arithmetic in NumPy, for forward work where a
-compile would cost more than the plans.
+:func:`evaluate_numpy` run the same arithmetic in NumPy (not under ``jit``), for
+forward work where a compile would cost more than the plans.
 """
 
 from lspb_jax import realtime, reparam

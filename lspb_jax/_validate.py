@@ -3,8 +3,8 @@
 Errors come in three tiers (see the README): shapes and dtypes are checked
 here and raise ``ValueError`` even under ``jax.jit`` (they are static); values
 are checked here only when the inputs are concrete, i.e. outside any JAX
-transformation; under a transformation values are reported through the
-``feasible`` mask of a plan instead, and :func:`lspb_jax.plan_checked` gives
+transformation (except for :func:`lspb_jax.plan_numpy`, which flags them); under
+a transformation values are reported through the ``feasible`` mask of a plan instead, and :func:`lspb_jax.plan_checked` gives
 ``checkify`` errors for traced code.
 """
 
@@ -34,7 +34,8 @@ def floats(value, name: str):
     a ValueError naming ``name`` for integer, boolean or complex arrays and for anything
     that is not numbers.
 
-    Python scalars and lists are accepted (``accels=2`` means 2.0); a typed
+    Python scalars and lists are accepted (``accels=2`` means 2.0; ``True`` is 1.0, as
+    Python counts it; a ragged list gets NumPy's own error); a typed
     integer array is almost always a mistake (degrees truncated to ints, an
     index array passed by accident), so it is refused.
     """

@@ -175,11 +175,11 @@ def _on_ascending_grid(plan: Plan, t: np.ndarray, chunk: int = 1024) -> Sample:
         starts = flat.segment_start_times[rows]
         b = starts.shape[0]
         suffix_min = np.minimum.accumulate(starts[:, ::-1], axis=1)[:, ::-1]
-        count = np.zeros((b, T, J), np.int8)
+        count = np.zeros((b, T, J), np.min_scalar_type(S + 1))  # 0 ... S + 1
         for s in range(S):
             count += times >= suffix_min[:, s : s + 1, :]
         count[np.broadcast_to(times >= flat.duration[rows, None, None], count.shape)] = S + 1
-        index = count.astype(np.intp) * J  # (int8 would overflow)
+        index = count.astype(np.intp) * J  # (the count's small type would overflow)
         index += np.arange(b)[:, None, None] * ((S + 2) * J) + np.arange(J)
 
         def gather(first, segments, last, index=index):

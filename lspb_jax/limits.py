@@ -440,6 +440,9 @@ def _limit(value, name: str, dtype, joints: int, positive: bool = True) -> jax.A
 
 
 def _prepare(points, max_velocity, max_acceleration):
+    points = _validate.floats(points, "points")  # types first, by name
+    max_velocity = _validate.floats(max_velocity, "max_velocity")
+    max_acceleration = _validate.floats(max_acceleration, "max_acceleration")
     dtype = _validate.float_dtype(points, max_velocity, max_acceleration)
     points = _validate.as_float_array(points, "points", dtype)
     if points.ndim < 2 or points.shape[-2] < 2:

@@ -155,6 +155,7 @@ def _safe_duration(tf: jax.Array) -> jax.Array:
 
 def _prepare(**arrays):
     """Convert, broadcast and (when concrete) validate the single-segment inputs."""
+    arrays = {k: _validate.floats(v, k) for k, v in arrays.items()}  # types first, by name
     dtype = _validate.float_dtype(*arrays.values())
     converted = {k: _validate.as_float_array(v, k, dtype) for k, v in arrays.items()}
     try:

@@ -57,9 +57,12 @@ unbounded.
 ``Cost.drift`` is the unsmoothed drift [m] between arrival and the end, to
 report success beside the cost.
 
-The cost runs in JAX when any input is a JAX array (under ``jit`` and
-``grad``), and in NumPy when all are NumPy arrays (the C MuJoCo backend's
-scoring: nothing to compile, no gradient): the same expressions either way.
+The cost runs in JAX when the plan's ``duration``, any rollout field,
+``targets`` or ``arrival_time`` is a JAX array (under ``jit`` and ``grad``), and
+otherwise in NumPy (the C MuJoCo backend's scoring: nothing to compile, no
+gradient), with the same expressions; in NumPy the side inputs (``targets``,
+``arrival_time``, the object's size and pose) are cast to the rollout's dtype, as
+``jnp.asarray`` casts them without x64, and the plan is used as given.
 """
 
 from __future__ import annotations

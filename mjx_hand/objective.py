@@ -3,7 +3,8 @@
 An :class:`Objective` fixes everything but what is tuned or swept: the hand,
 the via points, the fingertip targets, the rollout (control period, lift and
 hold) and the cost weights. Called on ``(durations, accels[, points])`` with a
-batch ``B`` it plans, rolls out and scores every element in one jit, and
+batch ``B`` it plans, rolls out and scores every element (in one jit on MJX; on C
+MuJoCo in NumPy around ``mujoco.rollout``, with nothing to compile), and
 returns the :class:`~mjx_hand.Cost` together with per-element flags.
 
 Forward calls (``objective(durations, accels)``) run on ``backend``:

@@ -107,6 +107,29 @@ def test_evaluate_numpy_on_a_grid_is_the_select_chain_bit_for_bit(inputs):
     np.testing.assert_array_equal(unsorted.q[..., ::-1, :], fast.q)
 
 
+def test_evaluate_numpy_on_a_grid_with_many_segments():
+    """70 via points (139 segments, more than an int8 segment count holds)."""
+    rng = np.random.default_rng(2)
+    points = rng.uniform(-1, 1, (2, 70, 3))
+    planned = lspb_jax.plan_numpy(points, np.full(69, 1.0), 50.0)
+    t = np.linspace(-0.5, 70.0, 700)
+    fast = lspb_jax.evaluate_numpy(planned, t)
+    chain = importlib.import_module("lspb_jax.evaluate")._select_chain(planned, t[None])
+    for x, y in zip(fast, chain, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_entry_points_refuse_strings_and_none_by_name():
+    """lspb and time_optimal worked out the dtype before checking types: TypeErrors."""
+    for fn, args, message in [
+        (lspb_jax.lspb, (0.0, 1.0, 1.0, "2", 0.5), "accel must be an array of floats, got str"),
+        (lspb_jax.lspb, (0.0, [1.0, None], 1.0, 2.0, 0.5), "qf must be an array of floats"),
+        (lspb_jax.time_optimal, (np.zeros((3, 2)), "2", 20.0), "max_velocity must be an array"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(message)):
+            fn(*args)
+
+
 def test_plan_numpy_float32_agrees_with_the_jitted_plan_to_rounding():
     rng = np.random.default_rng(7)
     points = rng.uniform(-1, 1, (64, 5, 12)).astype(np.float32)
