@@ -165,8 +165,7 @@ def _on_ascending_grid(plan: Plan, t: np.ndarray, chunk: int = 1024) -> Sample:
     ``t > 0`` there).
     """
     batch, T = plan.batch_shape, t.shape[0]
-    flat = [x.reshape(-1, *x.shape[len(batch) :]) for x in plan]
-    flat = Plan(*flat)
+    flat = Plan(*(x.reshape(-1, *x.shape[len(batch) :]) for x in plan))
     B, S, J = flat.segment_start_times.shape
     out = [np.empty((B, T, J), flat.points.dtype) for _ in range(3)]
     times = t[None, :, None]

@@ -409,26 +409,17 @@ def plan_numpy(
     Returns:
       A :class:`Plan` of NumPy arrays; :func:`lspb_jax.evaluate_numpy` samples it.
     """
-    given = [
-        _validate.floats(x, name)
-        for x, name in zip(
-            (points, durations, accels, initial_velocity),
-            ("points", "durations", "accels", "initial_velocity"),
-            strict=True,
-        )
-        if x is not None
-    ]
-    dtype = _validate.numpy_float_dtype(*given)
     points, durations, accels, initial_velocity, _ = _prepare(
-        points, durations, accels, initial_velocity, xp=np, dtype=dtype
+        points, durations, accels, initial_velocity, xp=np
     )
     with np.errstate(all="ignore"):  # flagged inputs compute on stand-ins
         return _plan_arrays(points, durations, accels, initial_velocity)
 
 
-def _prepare(points, durations, accels, initial_velocity=None, *, xp=jnp, dtype=None):
+def _prepare(points, durations, accels, initial_velocity=None, *, xp=jnp):
     """Check structure (always) and, for JAX (``xp``), values when concrete; broadcast to
-    full shapes. With NumPy, values are left to the planner's flags."""
+    full shapes, in JAX's dtype (float32 unless x64) or NumPy's promotion. With NumPy,
+    values are left to the planner's flags."""
     points, durations, accels = (
         _validate.floats(x, name)
         for x, name in ((points, "points"), (durations, "durations"), (accels, "accels"))
@@ -436,7 +427,7 @@ def _prepare(points, durations, accels, initial_velocity=None, *, xp=jnp, dtype=
     if initial_velocity is not None:
         initial_velocity = _validate.floats(initial_velocity, "initial_velocity")
     given = [x for x in (points, durations, accels, initial_velocity) if x is not None]
-    dtype = _validate.float_dtype(*given) if dtype is None else dtype
+    dtype = (_validate.float_dtype if xp is jnp else _validate.numpy_float_dtype)(*given)
     points = _validate.as_float_array(points, "points", dtype, xp)
     durations = _validate.as_float_array(durations, "durations", dtype, xp)
     accels = _validate.as_float_array(accels, "accels", dtype, xp)

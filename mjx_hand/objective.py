@@ -391,8 +391,7 @@ class Objective:
         out = out._replace(
             **{f: np.asarray(getattr(out, f), dtype) for f in out._fields if f != "diverged"}
         )
-        with np.errstate(over="ignore", under="ignore"):
-            return self._score(planned, feasible, out)
+        return self._score(planned, feasible, out)
 
     def _plan(self, durations, accels, points):
         planned = lspb_jax.plan(points, durations, accels)

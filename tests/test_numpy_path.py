@@ -1,5 +1,6 @@
 """The planner in NumPy (``lspb_jax.plan_numpy``, ``evaluate_numpy``) and the C MuJoCo
-objective that uses it: the float64 reference's answers, flags instead of errors, no compile."""
+objective that uses it: flags instead of errors, bit-identical grid evaluation, no compile.
+Its answers against the float64 reference are tests/test_plan.py's "numpy" cases."""
 
 import dataclasses
 import importlib
@@ -17,50 +18,14 @@ import lspb_jax
 import mjx_hand
 
 
-def sample_times(duration, count, seed):
-    rng = np.random.default_rng(seed)
-    return np.sort(rng.uniform(-0.1, float(np.max(duration)) + 0.2, count))
-
-
-@given(plan_inputs())
-def test_plan_numpy_matches_reference(inputs):
-    points, durations, accels = inputs
-    planned = lspb_jax.plan_numpy(points, durations, accels)
-    ref, pts = reference.plan(points, durations, accels)
+def test_plan_numpy_gives_numpy_arrays_in_the_inputs_dtype():
+    """(Its values against the float64 reference: tests/test_plan.py, the "numpy" cases.)"""
+    points = np.array([[0.0, 1.0], [1.0, -1.0], [2.0, 0.5]])
+    planned = lspb_jax.plan_numpy(points, np.ones(2), 10.0)
     assert all(isinstance(x, np.ndarray) for x in planned)
     assert planned.points.dtype == np.float64
-    assert np.all(planned.feasible)
-    np.testing.assert_allclose(planned.blend_times, reference.field(ref, "blend_times"), atol=1e-10)
-    np.testing.assert_allclose(
-        planned.linear_times, reference.field(ref, "linear_times"), atol=1e-10
-    )
-    np.testing.assert_allclose(
-        planned.linear_velocities, reference.field(ref, "velocities"), rtol=1e-10, atol=1e-10
-    )
-    np.testing.assert_allclose(planned.blend_accels, reference.field(ref, "accels"), rtol=1e-12)
-    t = sample_times(planned.duration, 40, seed=points.size)
-    got = lspb_jax.evaluate_numpy(planned, t)
-    want = reference.evaluate(ref, pts, t)
-    np.testing.assert_allclose(got.q, want[0], atol=1e-10)
-    np.testing.assert_allclose(got.qd, want[1], atol=1e-8)
-
-
-@given(plan_inputs(feasible=False))
-def test_plan_numpy_flags_what_the_reference_finds_infeasible(inputs):
-    points, durations, accels = inputs
-    planned = lspb_jax.plan_numpy(points, durations, accels)  # flags, never raises
-    ref, _ = reference.plan(points, durations, accels)
-    want = np.vectorize(lambda joint: joint["feasible"])(ref)
-    if np.shape(points)[-2] == 2:  # away from the boundary, as in test_plan.py
-        a = np.broadcast_to(accels, np.shape(points))
-        c = 0.5 / a[..., 0, :] + 0.5 / a[..., 1, :]
-        dq = np.abs(points[..., 1, :] - points[..., 0, :])
-        margin = 1.0 - 4.0 * c * dq / np.square(np.asarray(durations)[..., :1])
-    else:
-        margin = np.min(reference.field(ref, "linear_times"), axis=-2)
-    clear = np.abs(margin) > 1e-9
-    np.testing.assert_array_equal(planned.feasible[clear], want[clear])
-    assert all(np.all(np.isfinite(x)) for x in planned)
+    sample = lspb_jax.evaluate_numpy(planned, np.linspace(0, 2, 5))
+    assert all(isinstance(x, np.ndarray) and x.dtype == np.float64 for x in sample)
 
 
 @given(plan_inputs(batch_shapes=[(3,)]))

@@ -1,4 +1,5 @@
-"""Via-point plans and their evaluation against the float64 NumPy reference."""
+"""Via-point plans and their evaluation against the float64 NumPy reference, in JAX and
+in NumPy (``plan_numpy``, ``evaluate_numpy``: the same source run on NumPy arrays)."""
 
 import jax
 import jax.numpy as jnp
@@ -10,6 +11,13 @@ from strategies import plan_inputs
 
 import lspb_jax
 
+# (planner, evaluator): JAX, and the same code on NumPy arrays.
+PATHS = pytest.mark.parametrize(
+    "plan, evaluate",
+    [(lspb_jax.plan, lspb_jax.evaluate), (lspb_jax.plan_numpy, lspb_jax.evaluate_numpy)],
+    ids=["jax", "numpy"],
+)
+
 
 def sample_times(duration, count, seed):
     """Random times covering the plan, a little before and after it."""
@@ -17,10 +25,11 @@ def sample_times(duration, count, seed):
     return np.sort(rng.uniform(-0.1, float(np.max(duration)) + 0.2, count))
 
 
+@PATHS
 @given(plan_inputs())
-def test_plan_matches_reference(x64, inputs):
+def test_plan_matches_reference(x64, plan, evaluate, inputs):
     points, durations, accels = inputs
-    planned = lspb_jax.plan(points, durations, accels)
+    planned = plan(points, durations, accels)
     ref, _ = reference.plan(points, durations, accels)
     assert np.all(planned.feasible)
     np.testing.assert_allclose(planned.blend_times, reference.field(ref, "blend_times"), atol=1e-10)
@@ -38,10 +47,12 @@ def test_plan_matches_reference(x64, inputs):
     np.testing.assert_allclose(ends[..., 1], 0.0, atol=1e-9)
 
 
+@PATHS
 @given(plan_inputs(feasible=False))
-def test_feasibility_matches_reference(x64, inputs):
+def test_feasibility_matches_reference(x64, plan, evaluate, inputs):
+    """Flags, not errors: under jit, and always from plan_numpy."""
     points, durations, accels = inputs
-    planned = jax.jit(lspb_jax.plan)(points, durations, accels)
+    planned = (jax.jit(plan) if plan is lspb_jax.plan else plan)(points, durations, accels)
     ref, _ = reference.plan(points, durations, accels)
     want = np.vectorize(lambda joint: joint["feasible"])(ref)
     # Compare away from the boundary only: within 1e-9 either answer is right. The margin is
@@ -60,13 +71,14 @@ def test_feasibility_matches_reference(x64, inputs):
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(planned))
 
 
+@PATHS
 @given(plan_inputs())
-def test_evaluate_matches_reference(x64, inputs):
+def test_evaluate_matches_reference(x64, plan, evaluate, inputs):
     points, durations, accels = inputs
-    planned = lspb_jax.plan(points, durations, accels)
+    planned = plan(points, durations, accels)
     ref, pts = reference.plan(points, durations, accels)
     t = sample_times(planned.duration, 40, seed=points.size)
-    got = lspb_jax.evaluate(planned, t)
+    got = evaluate(planned, t)
     want = reference.evaluate(ref, pts, t)
     np.testing.assert_allclose(got.q, want[0], atol=1e-10)
     np.testing.assert_allclose(got.qd, want[1], atol=1e-8)
