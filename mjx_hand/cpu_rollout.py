@@ -17,7 +17,11 @@ the same sense as the MJX rollout: joints and the object's pose after the
 frame's last physics step; fingertip sites, the palm, the fingertip-object
 normal forces and the actuator forces as computed inside that step (from
 sensors added to a copy of the hand's spec: ``framepos``, ``actuatorfrc``
-and one ``contact`` sensor per fingertip body and the object).
+and one ``contact`` sensor per fingertip body and the object). A contact
+sensor sums its fingertip's strongest :data:`CONTACT_SLOTS` contacts; where
+a recorded frame has more (a fingertip of several geoms, box against box),
+the batch is simulated again with as many slots as the most found, and the
+hand keeps that width for later calls, so every contact is summed, as on MJX.
 
 Divergence: an element whose state turns non-finite, whose speed exceeds
 ``max_speed``, or that MuJoCo resets after an instability (its time jumps
@@ -46,7 +50,9 @@ from mjx_hand.objects import Objects, check_variants, object_models, start_qpos
 from mjx_hand.rollout import Rollout
 
 CONTACT_SLOTS = 4
-"""Contacts per fingertip that the force sensor sums (the strongest ones)."""
+"""Contacts per fingertip that the force sensor sums at first (the strongest ones);
+widened for a hand whose fingertips make more (see the module doc)."""
+_CONDATA = 4  # a contact slot's values: found (the count of all matches), then the force (3)
 _REDUCE_MAXFORCE = 2  # a contact sensor's reduce="maxforce" (none 0, mindist 1, netforce 3)
 
 
@@ -126,22 +132,47 @@ def cpu_rollout(
         max_speed=max_speed,
         planned_lift=planned_lift,
     )
-    recorder = _recorder(hand)
-    m = recorder.model
     batch = plan.batch_shape
     flat = lspb_jax.Plan(*(np.asarray(x).reshape(-1, *x.shape[len(batch) :]) for x in plan))
     count = flat.points.shape[0]
-    models = variant_models(hand, objects, count)
     if reference is not None:
         reference = tuple(np.asarray(x).reshape(count, config.num_ticks, -1) for x in reference)
-    initial, controls, spec, q_ref = open_loop_inputs(
-        hand, flat, config, qpos, reference, models=None if objects is None else models
-    )
     num_threads = threads() if num_threads is None else _checks.integer("num_threads", num_threads)
+    if chunk_size is not None:
+        chunk_size = _checks.integer("chunk_size", chunk_size)
+    slots = _contact_slots(hand)
+    while True:
+        records = _simulate(
+            hand, flat, config, qpos, reference, objects, slots, num_threads, chunk_size
+        )
+        if records.max_found <= slots:
+            break
+        # A recorded frame's fingertip touched the object at more points than the
+        # sensors hold: simulate again, with room for all (the physics is the same).
+        slots = _widen_contact_slots(hand, records.max_found)
+    out = records.as_rollout(config)
+    return Rollout(out.time, *(x.reshape((*batch, *x.shape[1:])) for x in out[1:]))
+
+
+def _simulate(hand, flat, config, qpos, reference, objects, slots, num_threads, chunk_size):
+    """:func:`cpu_rollout`'s physics and recording of a flat batch, with contact sensors
+    of ``slots`` slots; the ``_Records``."""
+    recorder = _recorder(hand, slots)
+    m = recorder.model
+    count = flat.points.shape[0]
+    models = variant_models(hand, objects, count, slots)
+    initial, controls, spec, q_ref = open_loop_inputs(
+        hand,
+        flat,
+        config,
+        qpos,
+        reference,
+        models=None if objects is None else models,
+    )
     nstep = config.num_ticks * config.substeps
     if chunk_size is None:  # two chunks are alive at once: one recorded, one running
-        chunk_size = max(num_threads, int(2**27 // (8 * nstep * cpu_values_per_step(hand))))
-    chunk_size = _checks.integer("chunk_size", chunk_size)
+        values = cpu_values_per_step(hand, slots)
+        chunk_size = max(num_threads, int(2**27 // (8 * nstep * values)))
     records = _Records.empty(hand, config, count)
     datas = [mujoco.MjData(m) for _ in range(num_threads)]
     chunks = [(begin, min(begin + chunk_size, count)) for begin in range(0, count, chunk_size)]
@@ -181,8 +212,7 @@ def cpu_rollout(
                 models[begin:end],
             )
             del state, sensors
-    out = records.as_rollout(config)
-    return Rollout(out.time, *(x.reshape((*batch, *x.shape[1:])) for x in out[1:]))
+    return records
 
 
 class OpenLoop(NamedTuple):
@@ -250,9 +280,10 @@ def open_loop_inputs(
     return OpenLoop(initial, controls, spec, q_ref)
 
 
-def cpu_values_per_step(hand: Hand) -> int:
-    """Float64 values one element keeps per physics step: state, sensors and controls."""
-    m = _recorder(hand).model
+def cpu_values_per_step(hand: Hand, slots: int | None = None) -> int:
+    """Float64 values one element keeps per physics step: state, sensors and controls
+    (``slots``: the contact sensors' width, default the hand's now)."""
+    m = _recorder(hand, _contact_slots(hand) if slots is None else slots).model
     state = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
     return int(state + m.nsensordata + m.nu + 3 * m.nmocap)
 
@@ -263,6 +294,8 @@ class _Records:
     def __init__(self, arrays: dict, diverged: np.ndarray):
         self.arrays = arrays
         self.diverged = diverged
+        self.max_found = 0
+        """The most contacts one fingertip had with the object in a recorded frame."""
 
     @classmethod
     def empty(cls, hand: Hand, config: control.Config, count: int) -> _Records:
@@ -335,10 +368,12 @@ class _Records:
         else:
             a["object_quat"][rows, ..., 0] = 1.0
         if recorder.contacts.stop > recorder.contacts.start:  # else no object: zeros
+            slots = (recorder.contacts.stop - recorder.contacts.start) // (F * _CONDATA)
             contacts = frame_sensors[..., recorder.contacts].reshape(
-                *step.shape, F, CONTACT_SLOTS, 4
+                *step.shape, F, slots, _CONDATA
             )
             a["contact_force"][rows] = contacts[..., 1].sum(-1)  # (found, normal, t1, t2) per slot
+            self.max_found = max(self.max_found, int(contacts[..., 0, 0].max(initial=0)))
         a["tracking_error"][rows] = np.max(np.abs(a["q"][rows] - a["q_ref"][rows]), axis=-1)
         a["effort"][rows] = np.sum(np.square(frame_sensors[..., recorder.actuator_force]), axis=-1)
 
@@ -397,9 +432,25 @@ def _initial_records(models, hand, initial, first_points, none_good, frames):
     return frame_qpos, frame_qvel, frame_sensors
 
 
+_WIDER_SLOTS: dict = {}  # hand -> its contact sensors' width, where CONTACT_SLOTS was too few
+
+
+def _contact_slots(hand: Hand) -> int:
+    return _WIDER_SLOTS.get(hand, CONTACT_SLOTS)
+
+
+def _widen_contact_slots(hand: Hand, found: int) -> int:
+    """Remember that ``hand``'s fingertips need ``found`` slots (a few hands at most)."""
+    if len(_WIDER_SLOTS) >= 8:
+        _WIDER_SLOTS.pop(next(iter(_WIDER_SLOTS)))
+    _WIDER_SLOTS[hand] = found
+    return found
+
+
 @functools.lru_cache(maxsize=8)
-def _recorder(hand: Hand) -> _Recorder:
-    """The hand's model with the sensors the recording reads (physics unchanged)."""
+def _recorder(hand: Hand, slots: int) -> _Recorder:
+    """The hand's model with the sensors the recording reads (physics unchanged), each
+    contact sensor summing up to ``slots`` contacts."""
     if hand.spec is None:
         raise ValueError(
             "the 'mujoco' backend adds recording sensors to the hand's MjSpec, and this hand "
@@ -436,18 +487,18 @@ def _recorder(hand: Hand) -> _Recorder:
         )
         sensor.reftype = mujoco.mjtObj.mjOBJ_BODY
         sensor.refname = name(mujoco.mjtObj.mjOBJ_BODY, hand.object_body_id)
-        # data = found | force (bits of mjtConDataField), the strongest CONTACT_SLOTS contacts.
+        # data = found | force (bits of mjtConDataField), the strongest ``slots`` contacts.
         sensor.intprm[0] = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (
             1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE)
         )
         sensor.intprm[1] = _REDUCE_MAXFORCE
-        sensor.intprm[2] = CONTACT_SLOTS
+        sensor.intprm[2] = slots
     m = spec.compile()
     F, nu = hand.num_fingertips, m0.nu
     fingertips = slice(start, start + 3 * F)
     palm = slice(fingertips.stop, fingertips.stop + 3)
     actuator_force = slice(palm.stop, palm.stop + nu)
-    contacts = slice(actuator_force.stop, actuator_force.stop + 4 * CONTACT_SLOTS * len(tips))
+    contacts = slice(actuator_force.stop, actuator_force.stop + _CONDATA * slots * len(tips))
     if contacts.stop != m.nsensordata:
         raise RuntimeError(
             f"recording sensors take {m.nsensordata - start} values, expected {contacts.stop - start}"
@@ -456,15 +507,16 @@ def _recorder(hand: Hand) -> _Recorder:
 
 
 @functools.lru_cache(maxsize=8)
-def _variant_models(hand: Hand, key) -> tuple:
+def _variant_models(hand: Hand, key, slots: int) -> tuple:
     """The recording model of each object variant (``key``: the variants' arrays as bytes)."""
-    return tuple(object_models(hand, Objects.from_key(key), spec=_recorder(hand).spec))
+    return tuple(object_models(hand, Objects.from_key(key), spec=_recorder(hand, slots).spec))
 
 
-def variant_models(hand: Hand, objects: Objects | None, count: int) -> list:
-    """``count`` recording models: the hand's, or element ``b``'s variant ``b % M``."""
+def variant_models(hand: Hand, objects: Objects | None, count: int, slots: int) -> list:
+    """``count`` recording models (contact sensors of ``slots`` slots): the hand's, or
+    element ``b``'s variant ``b % M``."""
     if objects is None:
-        return [_recorder(hand).model] * count
+        return [_recorder(hand, slots).model] * count
     check_variants(objects, count)
-    models = _variant_models(hand, objects.key())
+    models = _variant_models(hand, objects.key(), slots)
     return list(models) * (count // objects.count)

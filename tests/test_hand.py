@@ -5,6 +5,7 @@ several tests, and the compilation cache in conftest.py is used.
 """
 
 import copy
+import importlib
 import os
 
 import jax
@@ -16,7 +17,10 @@ import pytest
 import lspb_jax
 import mjx_hand
 
+cpu_rollout_module = importlib.import_module("mjx_hand.cpu_rollout")  # the function shadows it
+
 GRIPPER = os.path.join(os.path.dirname(__file__), "models", "two_finger_gripper.xml")
+PRESSER = os.path.join(os.path.dirname(__file__), "models", "two_pad_presser.xml")
 CTRL_DT, HORIZON, STRIDE = 0.01, 0.6, 5
 
 pytestmark = pytest.mark.timeout(900)
@@ -531,6 +535,52 @@ def test_no_object_no_contact_force_on_c_mujoco():
     mujoco.mj_forward(m, d)
     assert d.ncon > 0  # the fingertips do touch the floor there
     np.testing.assert_array_equal(out.contact_force, 0.0)
+
+
+def test_c_mujoco_sums_every_contact_of_a_fingertip():
+    """A fingertip of two box pads pressed onto a box touches it at 8 points, more than
+    the recorder's first CONTACT_SLOTS (4): the recorded normal force is still the sum over
+    all of them, against a replay of the same open-loop inputs step by step in C MuJoCo
+    that sums ``mj_contactForce`` over every fingertip-object contact (it recorded half
+    the force before the slots widened)."""
+    hand = mjx_hand.Hand.load(PRESSER)
+    points = np.array([[[0.0], [-0.06]], [[0.0], [-0.07]]], np.float32)
+    plans = lspb_jax.plan_numpy(points, np.full((2, 1), 0.3, np.float32), 5.0)
+    options = dict(ctrl_dt=CTRL_DT, horizon=0.5, stride=STRIDE)
+    out = mjx_hand.cpu_rollout(hand, plans, **options)
+    config = mjx_hand.control.make_config(
+        hand, float(np.max(plans.duration)), velocity_feedforward=False, lift_height=0.0,
+        lift_start=None, lift_duration=0.5, remat=False, differentiable=False,
+        max_speed=100.0, planned_lift=False, **options,
+    )  # fmt: skip
+    inputs = cpu_rollout_module.open_loop_inputs(hand, plans, config)
+    m = hand.mj_model
+    pair = {int(hand.fingertip_body_ids[0]), hand.object_body_id}
+    expected = np.zeros((2, config.num_frames))
+    most = 0
+    for b in range(2):
+        d = mujoco.MjData(m)
+        mujoco.mj_setState(m, d, inputs.initial[b], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        for tick in range(config.num_ticks):
+            for _ in range(config.substeps):
+                mujoco.mj_setState(m, d, inputs.controls[b, tick], inputs.control_spec)
+                mujoco.mj_step(m, d)  # d.contact and the forces: this step's forward pass
+            if (tick + 1) % config.stride:
+                continue
+            force, touching = np.zeros(6), 0
+            for i in range(d.ncon):
+                c = d.contact[i]
+                if {int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])} == pair:
+                    mujoco.mj_contactForce(m, d, i, force)
+                    expected[b, (tick + 1) // config.stride - 1] += force[0]
+                    touching += 1
+            most = max(most, touching)
+    assert most > cpu_rollout_module.CONTACT_SLOTS  # the case this test is for
+    assert np.all(expected[:, -1] > 1.0)  # pressing
+    np.testing.assert_allclose(out.contact_force[..., 0], expected, rtol=1e-9, atol=1e-12)
+    again = mjx_hand.cpu_rollout(hand, plans, **options)  # with the width it found
+    for field in mjx_hand.Rollout._fields:
+        np.testing.assert_array_equal(getattr(again, field), getattr(out, field), field)
 
 
 def test_ik_keeps_within_the_actuators_ctrlrange():
