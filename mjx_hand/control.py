@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import mujoco
 import numpy as np
 
 from mjx_hand import _checks
@@ -89,6 +90,13 @@ def make_config(
     ``plan_end`` is the longest plan's duration [s], or None when it is traced
     (then ``horizon``, and ``lift_start`` when lifting, must be given).
     """
+    if hand.mj_model.opt.integrator == int(mujoco.mjtIntegrator.mjINT_RK4):
+        # MJX's data after a step holds RK4's last stage, C MuJoCo's sensors its first: the
+        # two backends would record different contact forces, effort and fingertips.
+        raise ValueError(
+            "the hand's model uses the RK4 integrator, which the rollouts do not support "
+            'the same way on MJX and C MuJoCo: use integrator="Euler" or "implicitfast"'
+        )
     substeps = substeps_for(hand, _checks.real("ctrl_dt", ctrl_dt, unit="s"))
     if horizon is not None:
         horizon = _checks.real("horizon", horizon, above=0.0, unit="s")

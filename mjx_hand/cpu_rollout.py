@@ -221,7 +221,8 @@ class OpenLoop(NamedTuple):
     initial: np.ndarray
     """(B, nstate) full physics states: the plans' first points, at rest."""
     controls: np.ndarray
-    """(B, ticks, ncontrol) each tick's ctrl (nu) then mocap positions (3 nmocap)."""
+    """(B, ticks, ncontrol) each tick's ctrl (nu), mocap positions (3 nmocap), then mocap
+    orientations (4 nmocap: keyframe 0's)."""
     control_spec: int
     """The mjtState bits of a control vector."""
     q_ref: np.ndarray
@@ -256,9 +257,9 @@ def open_loop_inputs(
         config.velocity_feedforward,
     )
     spec = int(mujoco.mjtState.mjSTATE_CTRL)
-    if m.nmocap:
-        spec |= int(mujoco.mjtState.mjSTATE_MOCAP_POS)
-    controls = np.zeros((B, config.num_ticks, m.nu + 3 * m.nmocap))
+    if m.nmocap:  # mocap poses are not in the physics state: mujoco.rollout resets them
+        spec |= int(mujoco.mjtState.mjSTATE_MOCAP_POS) | int(mujoco.mjtState.mjSTATE_MOCAP_QUAT)
+    controls = np.zeros((B, config.num_ticks, m.nu + 7 * m.nmocap))
     controls[..., : m.nu] = hand.ctrl0  # what the plan does not drive holds keyframe 0's
     controls[..., hand.actuator_ids] = target
     if m.nmocap:
@@ -271,7 +272,8 @@ def open_loop_inputs(
                 config,
                 np.asarray(plan.duration, np.float64)[:, None],
             )
-        controls[..., m.nu :] = mocap.reshape(B, config.num_ticks, -1)
+        controls[..., m.nu : m.nu + 3 * m.nmocap] = mocap.reshape(B, config.num_ticks, -1)
+        controls[..., m.nu + 3 * m.nmocap :] = np.reshape(hand.mocap_quat0, -1)
     if models is None:
         base = np.asarray(hand.qpos0 if qpos is None else qpos, np.float64)[None]
     else:
@@ -285,7 +287,7 @@ def cpu_values_per_step(hand: Hand, slots: int | None = None) -> int:
     (``slots``: the contact sensors' width, default the hand's now)."""
     m = _recorder(hand, _contact_slots(hand) if slots is None else slots).model
     state = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-    return int(state + m.nsensordata + m.nu + 3 * m.nmocap)
+    return int(state + m.nsensordata + m.nu + 7 * m.nmocap)
 
 
 class _Records:
@@ -423,7 +425,9 @@ def _initial_records(models, hand, initial, first_points, none_good, frames):
         d = mujoco.MjData(m)
         mujoco.mj_resetData(m, d)
         mujoco.mj_setState(m, d, initial[b], spec)
+        d.ctrl[:] = hand.ctrl0  # as the MJX rollout starts
         d.ctrl[hand.actuator_ids] = first_points[b]
+        d.mocap_pos[:], d.mocap_quat[:] = hand.mocap_pos0, hand.mocap_quat0
         mujoco.mj_forward(m, d)
         mask = none_good[b]
         frame_qpos[b, mask] = d.qpos
@@ -447,6 +451,20 @@ def _widen_contact_slots(hand: Hand, found: int) -> int:
     return found
 
 
+def _sensor_target_name(spec: mujoco.MjSpec, kind: mujoco.mjtObj, i: int) -> str:
+    """The name of ``spec``'s element ``i`` of ``kind`` (site, body or actuator), which a
+    sensor needs: one is given to an unnamed element (its id makes it unique)."""
+    elements = {
+        mujoco.mjtObj.mjOBJ_SITE: spec.sites,
+        mujoco.mjtObj.mjOBJ_BODY: spec.bodies,
+        mujoco.mjtObj.mjOBJ_ACTUATOR: spec.actuators,
+    }[kind]
+    element = next(e for e in elements if e.id == i)
+    if not element.name:
+        element.name = f"mjx_hand_recorded_{kind.name[6:].lower()}_{i}"
+    return element.name
+
+
 @functools.lru_cache(maxsize=8)
 def _recorder(hand: Hand, slots: int) -> _Recorder:
     """The hand's model with the sensors the recording reads (physics unchanged), each
@@ -458,7 +476,7 @@ def _recorder(hand: Hand, slots: int) -> _Recorder:
         )
     spec = hand.spec.copy()
     m0 = hand.mj_model
-    name = lambda kind, i: mujoco.mj_id2name(m0, kind, i)  # noqa: E731
+    name = functools.partial(_sensor_target_name, spec)
     start = m0.nsensordata
     for s in hand.fingertip_site_ids:
         spec.add_sensor(

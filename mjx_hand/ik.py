@@ -3,7 +3,9 @@
 "The desired joint angles are first obtained through inverse kinematics"
 (the seed). Given fingertip target positions, find the actuated joint angles
 ``q (..., J)`` that put each fingertip site on its target, within the joint
-ranges. Each iteration runs MJX forward kinematics, takes the fingertip
+ranges. Each iteration runs MJX forward kinematics (with the mocap bodies at
+the hand's start pose, keyframe 0's where the model has one, as rollouts
+start: :attr:`Hand.mocap_pos0`, :attr:`Hand.mocap_quat0`), takes the fingertip
 Jacobian from the joints' world axes and anchors (as ``mj_jacSite``), and
 makes a damped least-squares (Levenberg-Marquardt) step::
 
@@ -47,17 +49,60 @@ class IKResult(NamedTuple):
 
 
 def fingertip_positions(hand: Hand, q: jax.Array, qpos: jax.Array | None = None) -> jax.Array:
-    """(F, 3) world fingertip positions at actuated joint angles ``q (J,)`` (unbatched)."""
+    """(F, 3) world fingertip positions at actuated joint angles ``q (J,)`` (unbatched), the
+    mocap bodies at the hand's start pose (keyframe 0's, as rollouts start)."""
     with jax.numpy_rank_promotion("allow"):  # MJX relies on implicit rank promotion
-        data = mjx.make_data(hand.model).replace(qpos=hand.full_qpos(q, qpos))
-        data = mjx.kinematics(hand.model, data)
+        data = _start_kinematics(hand, hand.model, hand.full_qpos(q, qpos))
         return data.site_xpos[hand.fingertip_site_ids]
+
+
+def _start_kinematics(hand: Hand, model, qpos):
+    """``mjx.kinematics`` at ``qpos`` with the mocap bodies at the hand's start pose
+    (:attr:`Hand.mocap_pos0`, ``mocap_quat0``: keyframe 0's where the model has one, as
+    rollouts and C MuJoCo start; ``mjx.make_data`` puts them at ``body_pos``/``body_quat``).
+
+    Where that pose differs from the bodies' own, it is set on the data and on the model's
+    ``body_pos``/``body_quat`` of the mocap bodies: MJX's kinematics puts a mocap body at
+    ``mocap_pos``/``mocap_quat`` only after its pass down the tree, so the bodies hanging
+    from it (the fingers on a mocap palm) would stay at the model's pose, where C MuJoCo
+    moves them. A mocap body is a jointless child of the world, so its model pose is its
+    world pose. Where the poses are equal, nothing is changed: the same program as
+    before, bit for bit."""
+    data = mjx.make_data(model)
+    m = hand.mj_model
+    bodies = np.flatnonzero(m.body_mocapid >= 0)
+    pos = hand.mocap_pos0[m.body_mocapid[bodies]]
+    quat = hand.mocap_quat0[m.body_mocapid[bodies]]
+    if m.nmocap and not (
+        np.array_equal(pos, m.body_pos[bodies]) and np.array_equal(quat, m.body_quat[bodies])
+    ):
+        quat = quat / np.linalg.norm(quat, axis=-1, keepdims=True)  # as mj_kinematics does
+        body_pos, body_quat = jnp.asarray(model.body_pos), jnp.asarray(model.body_quat)
+        model = model.replace(
+            body_pos=body_pos.at[bodies].set(jnp.asarray(pos, body_pos.dtype)),
+            body_quat=body_quat.at[bodies].set(jnp.asarray(quat, body_quat.dtype)),
+        )
+        data = data.replace(
+            mocap_pos=jnp.asarray(hand.mocap_pos0, data.mocap_pos.dtype),
+            mocap_quat=jnp.asarray(hand.mocap_quat0, data.mocap_quat.dtype),
+        )
+    return mjx.kinematics(model, data.replace(qpos=qpos))
+
+
+def _start_mjdata(hand: Hand) -> mujoco.MjData:
+    """C MuJoCo data with the mocap bodies at the hand's start pose (as
+    :func:`_start_kinematics`; C MuJoCo moves their children with them)."""
+    d = mujoco.MjData(hand.mj_model)
+    d.mocap_pos[:] = hand.mocap_pos0
+    d.mocap_quat[:] = hand.mocap_quat0
+    return d
 
 
 def to_world(
     hand: Hand, targets: ArrayLike, frame: str, qpos: ArrayLike | None = None
 ) -> jax.Array:
-    """Targets (..., F, 3) given in ``frame`` ("world", "palm" or "object") as world positions."""
+    """Targets (..., F, 3) given in ``frame`` ("world", "palm" or "object") as world positions
+    (the frame's pose at ``qpos``, with the mocap bodies at the hand's start pose)."""
     targets = jnp.asarray(targets)
     if frame == "world":
         return targets
@@ -85,7 +130,7 @@ def _body_pose(hand: Hand, body: int):
     in about 4 s once."""
 
     def pose(model, qpos):
-        data = mjx.kinematics(model, mjx.make_data(model).replace(qpos=qpos))
+        data = _start_kinematics(hand, model, qpos)
         return data.xpos[body], data.xmat[body]
 
     return jax.jit(pose)
@@ -220,8 +265,7 @@ def fingertip_jacobian(hand: Hand):
             body = int(m.body_parentid[body])
 
     def kinematics(model, q, base):
-        data = mjx.make_data(model).replace(qpos=hand.full_qpos(q, base))
-        data = mjx.kinematics(model, data)
+        data = _start_kinematics(hand, model, hand.full_qpos(q, base))
         tips = data.site_xpos[hand.fingertip_site_ids]  # (F, 3)
         axis, anchor = data.xaxis[joints], data.xanchor[joints]  # (n, 3)
         turn = jnp.cross(axis[None], tips[:, None] - anchor[None])  # (F, n, 3)
@@ -274,7 +318,7 @@ def _solver(hand: Hand, iterations: int):
 def _solve_mujoco(hand, targets, frame, q_init, iterations, damping, qpos) -> IKResult:
     """:func:`solve_ik`'s iterations in C MuJoCo, element by element (float64)."""
     m = hand.mj_model
-    d = mujoco.MjData(m)
+    d = _start_mjdata(hand)  # the mocap bodies at the start pose, as the MJX path
     base = np.array(hand.qpos0 if qpos is None else qpos, np.float64)
     targets = np.asarray(targets, np.float64)
     if frame != "world":

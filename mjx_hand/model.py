@@ -249,7 +249,7 @@ class Hand:
         """
         m = mj_model
         name = lambda kind, i: mujoco.mj_id2name(m, kind, i)  # noqa: E731
-        joint_of_actuator = {}
+        joint_of_actuator, more_actuators = {}, {}
         for a in range(m.nu):
             if m.actuator_trntype[a] != int(mujoco.mjtTrn.mjTRN_JOINT):
                 if actuated_joints is None:
@@ -258,7 +258,10 @@ class Hand:
                         "directly (tendon or other transmission); pass actuated_joints=(...)"
                     )
                 continue
-            joint_of_actuator[int(m.actuator_trnid[a, 0])] = a
+            j = int(m.actuator_trnid[a, 0])
+            if j in joint_of_actuator:
+                more_actuators.setdefault(j, [joint_of_actuator[j]]).append(a)
+            joint_of_actuator[j] = a
         if actuated_joints is None:
             joints = list(joint_of_actuator)
             if not joints:
@@ -281,6 +284,12 @@ class Hand:
         ranges = np.where(m.jnt_limited[joints, None] > 0, m.jnt_range[joints], [-np.inf, np.inf])
 
         for j in joints:
+            if j in more_actuators:  # the plan would drive one; the others would hold ctrl0
+                names = [name(mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in more_actuators[j]]
+                raise ValueError(
+                    f"planned joint {name(mujoco.mjtObj.mjOBJ_JOINT, j)!r} has {len(names)} "
+                    f"actuators ({names}); a planned joint needs exactly one position servo"
+                )
             _check_position_servo(m, joint_of_actuator[j], j)
         # A position servo (gear 1) cannot command past its ctrlrange: narrow the range to it.
         for k, j in enumerate(joints):

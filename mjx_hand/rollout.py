@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from jax.typing import ArrayLike
 
@@ -147,6 +148,7 @@ def rollout(
         max_speed=max_speed,
         planned_lift=planned_lift,
     )
+    _check_moved_mocap_parent(hand, config)
     batch = plan.batch_shape
     flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[len(batch) :]), plan)
     if objects is None:
@@ -299,6 +301,42 @@ def soften_contacts(model: mjx.Model, factor: ArrayLike) -> mjx.Model:
     return model.replace(
         geom_solref=soften(model.geom_solref), pair_solref=soften(model.pair_solref)
     )
+
+
+def _check_moved_mocap_parent(hand: Hand, config: control.Config) -> None:
+    """A ValueError where the palm is a mocap body the fingers hang from and it moves
+    from the model's pose (keyframe 0's mocap pose, or a lift): MJX places mocap bodies
+    after its pass over the kinematic tree, so their children would stay behind (C
+    MuJoCo moves them; weld a free-floating hand to the mocap body instead)."""
+    if hand.palm_mocap_id is None:
+        return
+    m = hand.mj_model
+    palm = int(np.flatnonzero(m.body_mocapid == hand.palm_mocap_id)[0])
+    carries = any(
+        _is_ancestor(m, palm, int(m.jnt_bodyid[m.actuator_trnid[a, 0]])) for a in hand.actuator_ids
+    )
+    moved = (
+        config.lift_height > 0
+        or config.planned_lift
+        or not np.array_equal(hand.mocap_pos0[hand.palm_mocap_id], m.body_pos[palm])
+        or not np.array_equal(hand.mocap_quat0[hand.palm_mocap_id], m.body_quat[palm])
+    )
+    if carries and moved:
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, palm)
+        raise ValueError(
+            f"the palm {name!r} is a mocap body that the fingers hang from, and it moves (a lift "
+            "or keyframe 0's mocap pose): MJX leaves a mocap body's children at the model's "
+            "pose. Give the hand a free joint welded to the mocap body (mjx_hand.scene(..., "
+            'mount="mocap") does), or use backend="mujoco" for forward runs'
+        )
+
+
+def _is_ancestor(m, ancestor: int, body: int) -> bool:
+    while body > 0:
+        if body == ancestor:
+            return True
+        body = int(m.body_parentid[body])
+    return False
 
 
 def _record(hand, model, data, q_ref, fingertip_bodies, object_body, object_qpos):

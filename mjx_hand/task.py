@@ -1,15 +1,17 @@
 """The default grasp task: from the pre-grasp pose, via an approach pose, to a grasp.
 
 Fingertip targets lie on the object's surface, each on the horizontal ray
-from the object's centre towards the finger's root (the finger's first body
-below the hand's common base), at the object's horizontal radius minus a
-small ``press`` depth (so the closed fingers push on it). Where two such rays
-are closer than the fingertips' width plus ``gap`` on the object (fingers side
-by side, as on four-finger hands), they are spread apart around the object
-until they are not (or, for many fingers, evenly). The via points come from
-inverse kinematics (C MuJoCo's, :func:`mjx_hand.solve_ik`, so a task costs no
-compile): the pre-grasp joint angles, an approach pose with the
-fingertips ``standoff`` outside their targets, and the grasp pose.
+from the object's centre (its geom's, which may sit off the body's origin)
+towards the finger's root (the finger's first body below the hand's common
+base; at the start pose, the mocap bodies at keyframe 0's pose), at the
+object's horizontal radius minus a small ``press`` depth (so the closed
+fingers push on it). Where two such rays are closer than the fingertips'
+width plus ``gap`` on the object (fingers side by side, as on four-finger
+hands), they are spread apart around the object until they are not (or, for
+many fingers, evenly). The via points come from inverse kinematics (C
+MuJoCo's, :func:`mjx_hand.solve_ik`, so a task costs no compile): the
+pre-grasp joint angles, an approach pose with the fingertips ``standoff``
+outside their targets, and the grasp pose.
 """
 
 from __future__ import annotations
@@ -69,11 +71,18 @@ def default_task(
     if hand.object_body_id is None:
         raise ValueError("default_task needs a model with a free object body")
     m = hand.mj_model
+    geoms = np.flatnonzero(m.geom_bodyid == hand.object_body_id)
+    if not len(geoms):
+        raise ValueError("default_task needs an object body with a geom (its shape to grasp)")
+    # The object's geom: its body's only one (mjx_hand.objects.object_geom, as the cost's
+    # reach term), else its first.
+    geom = int(geoms[0])
     d = mujoco.MjData(m)
     d.qpos[:] = hand.qpos0
+    # The start pose of the mocap bodies (keyframe 0's, as rollouts and solve_ik use).
+    d.mocap_pos[:], d.mocap_quat[:] = hand.mocap_pos0, hand.mocap_quat0
     mujoco.mj_forward(m, d)
-    centre = d.xpos[hand.object_body_id].copy()
-    geom = int(m.body_geomadr[hand.object_body_id])
+    centre = d.geom_xpos[geom].copy()  # the geom's centre, which may sit off its body's origin
     radius = float(m.geom_size[geom, 0])  # sphere/cylinder radius, box half-size in x
     if not press < radius:
         raise ValueError(

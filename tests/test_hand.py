@@ -537,17 +537,12 @@ def test_no_object_no_contact_force_on_c_mujoco():
     np.testing.assert_array_equal(out.contact_force, 0.0)
 
 
-def test_c_mujoco_sums_every_contact_of_a_fingertip():
-    """A fingertip of two box pads pressed onto a box touches it at 8 points, more than
-    the recorder's first CONTACT_SLOTS (4): the recorded normal force is still the sum over
-    all of them, against a replay of the same open-loop inputs step by step in C MuJoCo
-    that sums ``mj_contactForce`` over every fingertip-object contact (it recorded half
-    the force before the slots widened)."""
-    hand = mjx_hand.Hand.load(PRESSER)
-    points = np.array([[[0.0], [-0.06]], [[0.0], [-0.07]]], np.float32)
-    plans = lspb_jax.plan_numpy(points, np.full((2, 1), 0.3, np.float32), 5.0)
-    options = dict(ctrl_dt=CTRL_DT, horizon=0.5, stride=STRIDE)
-    out = mjx_hand.cpu_rollout(hand, plans, **options)
+def replay(hand, plans, options):
+    """An independent C MuJoCo reference for ``cpu_rollout``: the plans' open-loop inputs
+    stepped one ``mj_step`` at a time, with the mocap bodies at keyframe 0's pose (read
+    from the model here); at each recorded frame's last step (whose forward pass ``d``
+    holds after ``mj_step``) the fingertip sites, every fingertip-object contact's normal
+    force by ``mj_contactForce``, the effort and the most contacts of one fingertip."""
     config = mjx_hand.control.make_config(
         hand, float(np.max(plans.duration)), velocity_feedforward=False, lift_height=0.0,
         lift_start=None, lift_duration=0.5, remat=False, differentiable=False,
@@ -555,32 +550,126 @@ def test_c_mujoco_sums_every_contact_of_a_fingertip():
     )  # fmt: skip
     inputs = cpu_rollout_module.open_loop_inputs(hand, plans, config)
     m = hand.mj_model
-    pair = {int(hand.fingertip_body_ids[0]), hand.object_body_id}
-    expected = np.zeros((2, config.num_frames))
-    most = 0
-    for b in range(2):
+    B, K, F = len(inputs.initial), config.num_frames, hand.num_fingertips
+    out = dict(fingertips=np.zeros((B, K, F, 3)), contact=np.zeros((B, K, F)),
+               effort=np.zeros((B, K)), most=0)  # fmt: skip
+    for b in range(B):
         d = mujoco.MjData(m)
         mujoco.mj_setState(m, d, inputs.initial[b], mujoco.mjtState.mjSTATE_FULLPHYSICS)
         for tick in range(config.num_ticks):
             for _ in range(config.substeps):
                 mujoco.mj_setState(m, d, inputs.controls[b, tick], inputs.control_spec)
-                mujoco.mj_step(m, d)  # d.contact and the forces: this step's forward pass
+                if m.nkey:
+                    d.mocap_pos[:] = m.key_mpos[0].reshape(-1, 3)
+                    d.mocap_quat[:] = m.key_mquat[0].reshape(-1, 4)
+                mujoco.mj_step(m, d)
             if (tick + 1) % config.stride:
                 continue
-            force, touching = np.zeros(6), 0
+            k = (tick + 1) // config.stride - 1
+            out["fingertips"][b, k] = d.site_xpos[hand.fingertip_site_ids]
+            out["effort"][b, k] = np.sum(np.square(d.actuator_force))
+            force, touching = np.zeros(6), np.zeros(F, int)
             for i in range(d.ncon):
                 c = d.contact[i]
-                if {int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])} == pair:
-                    mujoco.mj_contactForce(m, d, i, force)
-                    expected[b, (tick + 1) // config.stride - 1] += force[0]
-                    touching += 1
-            most = max(most, touching)
-    assert most > cpu_rollout_module.CONTACT_SLOTS  # the case this test is for
-    assert np.all(expected[:, -1] > 1.0)  # pressing
-    np.testing.assert_allclose(out.contact_force[..., 0], expected, rtol=1e-9, atol=1e-12)
+                bodies = {int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])}
+                for f, tip in enumerate(hand.fingertip_body_ids):
+                    if bodies == {int(tip), hand.object_body_id}:
+                        mujoco.mj_contactForce(m, d, i, force)
+                        out["contact"][b, k, f] += force[0]
+                        touching[f] += 1
+            out["most"] = max(out["most"], int(touching.max(initial=0)))
+    return out
+
+
+def pressing_plans():
+    points = np.array([[[0.0], [-0.06]], [[0.0], [-0.07]]], np.float32)
+    return lspb_jax.plan_numpy(points, np.full((2, 1), 0.3, np.float32), 5.0)
+
+
+def test_c_mujoco_sums_every_contact_of_a_fingertip():
+    """A fingertip of two box pads pressed onto a box touches it at 8 points, more than
+    the recorder's first CONTACT_SLOTS (4): the recorded normal force is still the sum over
+    all of them, as in the step-by-step replay (it recorded half the force before the
+    slots widened)."""
+    hand = mjx_hand.Hand.load(PRESSER)
+    plans = pressing_plans()
+    options = dict(ctrl_dt=CTRL_DT, horizon=0.5, stride=STRIDE)
+    out = mjx_hand.cpu_rollout(hand, plans, **options)
+    expected = replay(hand, plans, options)
+    assert expected["most"] > cpu_rollout_module.CONTACT_SLOTS  # the case this test is for
+    assert np.all(expected["contact"][:, -1] > 1.0)  # pressing
+    np.testing.assert_allclose(out.contact_force, expected["contact"], rtol=1e-9, atol=1e-12)
     again = mjx_hand.cpu_rollout(hand, plans, **options)  # with the width it found
     for field in mjx_hand.Rollout._fields:
         np.testing.assert_array_equal(getattr(again, field), getattr(out, field), field)
+
+
+def test_c_mujoco_records_unnamed_actuators_and_bodies():
+    """The recording sensors name what they read: an unnamed actuator and an unnamed
+    fingertip body are given names (MuJoCo refused the sensors before), and the effort
+    and forces match the replay."""
+    text = open(PRESSER).read().replace('<position name="press" ', "<position ")
+    text = text.replace('<body name="finger" ', "<body ")
+    hand = mjx_hand.Hand.load(text)
+    plans = pressing_plans()
+    options = dict(ctrl_dt=CTRL_DT, horizon=0.5, stride=STRIDE)
+    out = mjx_hand.cpu_rollout(hand, plans, **options)
+    expected = replay(hand, plans, options)
+    np.testing.assert_allclose(out.effort, expected["effort"], rtol=1e-12)
+    np.testing.assert_allclose(out.contact_force, expected["contact"], rtol=1e-9, atol=1e-12)
+
+
+MOCAP_TURNED = """
+<mujoco>
+  <option timestep="0.002"/>
+  <worldbody>
+    <body name="palm" mocap="true" pos="0 0 0.2">
+      <geom type="box" size="0.03 0.03 0.01" contype="0" conaffinity="0"/>
+      <body name="finger" pos="0.05 0 0">
+        <joint name="bend" type="hinge" axis="0 1 0" range="-1 1" damping="0.05" armature="0.001"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.05" size="0.007" contype="0" conaffinity="0"/>
+        <site name="f_tip" pos="0 0 -0.05"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator><position name="bend" joint="bend" kp="5" kv="0.1"/></actuator>
+  <keyframe><key qpos="0" mpos="0 0 0.2" mquat="0.7071068 0 0 0.7071068"/></keyframe>
+</mujoco>
+"""
+
+
+def test_c_mujoco_keeps_the_keyframes_mocap_orientation():
+    """Keyframe 0 turns the mocap palm 90 degrees about z: the fingertips are recorded
+    turned with it (mujoco.rollout reset the mocap orientation to the body's, 5 cm off)."""
+    hand = mjx_hand.Hand.load(MOCAP_TURNED)
+    plans = lspb_jax.plan_numpy(
+        np.array([[[0.0], [0.3]]], np.float32), np.full((1, 1), 0.3, np.float32), 20.0
+    )
+    options = dict(ctrl_dt=CTRL_DT, horizon=0.4, stride=STRIDE)
+    out = mjx_hand.cpu_rollout(hand, plans, **options)
+    expected = replay(hand, plans, options)
+    assert abs(expected["fingertips"][0, -1, 0, 1]) > 0.04  # turned onto the y axis
+    np.testing.assert_allclose(out.fingertips, expected["fingertips"], atol=1e-12)
+    # MJX would leave the palm's children at the model's pose: refused by name.
+    with pytest.raises(ValueError, match="mocap body that the fingers hang from"):
+        mjx_hand.rollout(hand, jax.tree.map(jnp.asarray, plans), **options)
+
+
+def test_models_the_rollouts_cannot_follow_are_refused():
+    text = open(GRIPPER).read()
+    # Two servos on one planned joint: the plan would drive one, the other hold ctrl0.
+    two = text.replace(
+        "<actuator>",
+        '<actuator>\n    <position name="holder" joint="lf_swing" ctrlrange="-0.8 0.8"/>',
+    )
+    with pytest.raises(ValueError, match=r"planned joint 'lf_swing' has 2 actuators"):
+        mjx_hand.Hand.load(two)
+    # RK4: the backends would record different stages of the step.
+    rk4 = mjx_hand.Hand.load(
+        text.replace('<option timestep="0.002"', '<option integrator="RK4" timestep="0.002"')
+    )
+    with pytest.raises(ValueError, match="RK4 integrator"):
+        mjx_hand.cpu_rollout(rk4, closing_plans(), ctrl_dt=CTRL_DT, horizon=0.3, stride=STRIDE)
 
 
 def test_ik_keeps_within_the_actuators_ctrlrange():

@@ -1,0 +1,198 @@
+"""Frames the IK and the default task work in: keyframe 0's mocap pose, the object's geom.
+
+Rollouts start the palm at keyframe 0's mocap pose (``Hand.mocap_pos0``,
+``mocap_quat0``), so the IK (both backends, and its ``to_world`` frames) and
+:func:`mjx_hand.default_task` must solve there, not at the mocap bodies'
+``body_pos``/``body_quat``; and the task's grasp centres on the object's geom,
+not on its body's origin. Reference: C MuJoCo's forward kinematics with the
+keyframe's mocap pose set on the data, and the same model with the geom's
+offset moved into its body's position.
+"""
+
+import mujoco
+import numpy as np
+import pytest
+
+import mjx_hand
+from mjx_hand.ik import fingertip_positions, to_world
+
+# One finger on a mocap palm; keyframe 0 turns the palm 90 deg about z and moves it.
+TURNED_PALM = """
+<mujoco model="turned_palm">
+  <compiler angle="radian"/>
+  <option timestep="0.002"/>
+  <worldbody>
+    <body name="palm" mocap="true" pos="0 0 0.2">
+      <geom type="box" size="0.03 0.03 0.01" contype="0" conaffinity="0"/>
+      <body name="finger" pos="0.05 0 0">
+        <joint name="bend" type="hinge" axis="0 1 0" range="-1 1" damping="0.05"
+               armature="0.001"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.05" size="0.007" contype="0" conaffinity="0"/>
+        <site name="f_tip" pos="0 0 -0.05"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator><position name="bend_servo" joint="bend" kp="5" kv="0.1"/></actuator>
+  <keyframe>
+    <key name="home" qpos="0" mpos="0.02 -0.03 0.25" mquat="0.7071068 0 0 0.7071068"/>
+  </keyframe>
+</mujoco>
+"""
+
+# A two-finger gripper (tests/models/two_finger_gripper.xml) around a 6 cm cube; {palm}
+# makes the base a mocap body, {key} adds a keyframe, {cube_pos} / {geom_pos} place the
+# cube's body and its geom in the body. A free body: at qpos0 its centre is held at the
+# fingertips' height, 3.5 cm above the floor by default, where the fingers reach its sides.
+GRIPPER = """
+<mujoco model="gripper">
+  <compiler angle="radian"/>
+  <option timestep="0.002" iterations="4" ls_iterations="6" cone="pyramidal"/>
+  <default>
+    <joint damping="0.05" armature="0.001"/>
+    <geom contype="0" conaffinity="0" density="600"/>
+    <position kp="4" kv="0.1" forcerange="-2 2"/>
+  </default>
+  <worldbody>
+    <geom name="floor" type="plane" size="0.3 0.3 0.01" contype="1" conaffinity="2"/>
+    <body name="base" pos="0 0 0.12" {palm}>
+      <geom type="box" size="0.04 0.02 0.01"/>
+      <body name="left" pos="-0.03 0 -0.01">
+        <joint name="lf_swing" type="hinge" axis="0 1 0" range="-0.8 0.8"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.04" size="0.007"/>
+        <body name="left_outer" pos="0 0 -0.04">
+          <joint name="lf_bend" type="hinge" axis="0 1 0" range="-0.2 1.2"/>
+          <geom name="left_pad" type="capsule" fromto="0 0 0 0 0 -0.035" size="0.007"
+                contype="2" conaffinity="1"/>
+          <site name="lf_fingertip" pos="0 0 -0.035" size="0.004"/>
+        </body>
+      </body>
+      <body name="right" pos="0.03 0 -0.01">
+        <joint name="rf_swing" type="hinge" axis="0 -1 0" range="-0.8 0.8"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.04" size="0.007"/>
+        <body name="right_outer" pos="0 0 -0.04">
+          <joint name="rf_bend" type="hinge" axis="0 -1 0" range="-0.2 1.2"/>
+          <geom name="right_pad" type="capsule" fromto="0 0 0 0 0 -0.035" size="0.007"
+                contype="2" conaffinity="1"/>
+          <site name="rf_fingertip" pos="0 0 -0.035" size="0.004"/>
+        </body>
+      </body>
+    </body>
+    <body name="cube" pos="{cube_pos}">
+      <freejoint name="cube_free"/>
+      <geom name="cube_geom" type="box" pos="{geom_pos}" size="0.03 0.03 0.03" mass="0.05"
+            contype="1" conaffinity="3" friction="1 0.01 0.001"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <position name="m_lf_swing" joint="lf_swing" ctrlrange="-0.8 0.8"/>
+    <position name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 1.2"/>
+    <position name="m_rf_swing" joint="rf_swing" ctrlrange="-0.8 0.8"/>
+    <position name="m_rf_bend" joint="rf_bend" ctrlrange="-0.2 1.2"/>
+  </actuator>
+  {key}
+</mujoco>
+"""
+
+
+def gripper(cube_pos="0 0 0.035", geom_pos="0 0 0", palm="", key=""):
+    return mjx_hand.Hand.load(
+        GRIPPER.format(cube_pos=cube_pos, geom_pos=geom_pos, palm=palm, key=key)
+    )
+
+
+def keyframe_data(hand, q=None):
+    """Independent C MuJoCo forward kinematics at qpos0 (``q`` on the actuated joints) with
+    the mocap bodies at keyframe 0's pose, read from the model's keyframe itself."""
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    if q is not None:
+        d.qpos[hand.qpos_ids] = q
+    mujoco.mj_forward(m, d)
+    return d
+
+
+@pytest.fixture(scope="module")
+def turned():
+    return mjx_hand.Hand.load(TURNED_PALM)
+
+
+def test_ik_solves_at_the_keyframes_mocap_pose_on_c_mujoco(turned):
+    target = keyframe_data(turned, [0.3]).site_xpos[turned.fingertip_site_ids].copy()
+    solved = mjx_hand.solve_ik(turned, target, backend="mujoco", iterations=100)
+    reached = keyframe_data(turned, solved.q).site_xpos[turned.fingertip_site_ids]
+    assert np.linalg.norm(reached - target, axis=-1).max() < 1e-3
+    np.testing.assert_allclose(solved.fingertips, reached, atol=1e-12)
+    assert solved.residual.max() < 1e-3
+    np.testing.assert_allclose(solved.q, [0.3], atol=1e-3)  # the one reaching angle
+
+
+def test_palm_frame_targets_use_the_keyframes_mocap_pose_on_c_mujoco(turned):
+    d = keyframe_data(turned, [0.3])
+    palm = turned.palm_body_id
+    target = d.site_xpos[turned.fingertip_site_ids]
+    local = (target - d.xpos[palm]) @ d.xmat[palm].reshape(3, 3)  # the target in the palm frame
+    solved = mjx_hand.solve_ik(turned, local, frame="palm", backend="mujoco", iterations=100)
+    reached = keyframe_data(turned, solved.q).site_xpos[turned.fingertip_site_ids]
+    assert np.linalg.norm(reached - target, axis=-1).max() < 1e-3
+    # The fingertips it reports are where they are in the world, at the keyframe's pose.
+    assert np.linalg.norm(solved.fingertips - target, axis=-1).max() < 1e-3
+
+
+def test_mjx_ik_and_frames_use_the_keyframes_mocap_pose(turned):
+    d = keyframe_data(turned, [0.3])
+    target = d.site_xpos[turned.fingertip_site_ids].copy()
+    solved = mjx_hand.solve_ik(turned, target.astype(np.float32), iterations=40)
+    reached = keyframe_data(turned, np.asarray(solved.q, np.float64)).site_xpos
+    assert np.linalg.norm(reached[turned.fingertip_site_ids] - target, axis=-1).max() < 1e-3
+    np.testing.assert_allclose(
+        fingertip_positions(turned, np.asarray([0.3], np.float32)), target, atol=1e-5
+    )
+    palm = turned.palm_body_id
+    local = np.array([[0.01, 0.02, -0.03]])
+    expected = d.xpos[palm] + d.xmat[palm].reshape(3, 3) @ local[0]
+    np.testing.assert_allclose(to_world(turned, local, "palm")[0], expected, atol=1e-6)
+
+
+def test_default_task_grasps_at_the_keyframes_mocap_pose():
+    """The palm's keyframe moves it 1 cm sideways and turns it 10 degrees, over the cube: the
+    targets follow the fingers' roots there, and the grasp pose reaches them there."""
+    key = '<keyframe><key mpos="0.01 0.005 0.12" mquat="0.9961947 0 0 0.0871557"/></keyframe>'
+    hand = gripper(cube_pos="0.01 0.005 0.035", palm='mocap="true"', key=key)
+    task = mjx_hand.default_task(hand)
+    reached = keyframe_data(hand, task.points[2].astype(np.float64)).site_xpos
+    assert np.linalg.norm(reached[hand.fingertip_site_ids] - task.targets, axis=-1).max() < 1e-3
+    # The targets lie on the horizontal rays from the cube's centre towards the fingers'
+    # roots (left, right: the palm's turn shows in their direction), 2 mm inside.
+    start = keyframe_data(hand)
+    cube = start.geom_xpos[int(hand.mj_model.body_geomadr[hand.object_body_id])]
+    for target, root in zip(task.targets, ("left", "right"), strict=True):
+        ray = start.body(root).xpos[:2] - cube[:2]
+        towards = target[:2] - cube[:2]
+        assert abs(ray[0] * towards[1] - ray[1] * towards[0]) < 1e-12 and ray @ towards > 0
+        np.testing.assert_allclose(np.linalg.norm(towards), 0.03 - 0.002, atol=1e-12)
+    assert abs(task.targets[0, 1] - task.targets[1, 1]) > 1e-3  # turned off the x axis
+
+
+def test_default_task_aims_at_the_geom_not_the_body_origin():
+    """The same cube 2.5 cm above its body's origin (geom pos) or at it (body pos)."""
+    offset = gripper(cube_pos="0 0 0.01", geom_pos="0 0 0.025")
+    moved = gripper(cube_pos="0 0 0.035", geom_pos="0 0 0")
+    a, b = mjx_hand.default_task(offset), mjx_hand.default_task(moved)
+    np.testing.assert_allclose(a.targets, b.targets, atol=1e-12)
+    np.testing.assert_allclose(a.points, b.points, atol=1e-5)
+    # On the cube's sides, press = 2 mm inside, at the height of its centre.
+    np.testing.assert_allclose(a.targets[:, 2], 0.035, atol=1e-12)
+    np.testing.assert_allclose(np.abs(a.targets[:, 0]), 0.03 - 0.002, atol=1e-12)
+    # The grasp pose reaches them (C MuJoCo's forward kinematics).
+    reached = keyframe_data(offset, a.points[2].astype(np.float64)).site_xpos
+    assert np.linalg.norm(reached[offset.fingertip_site_ids] - a.targets, axis=-1).max() < 1e-3
+
+
+def test_default_task_aims_at_a_sideways_offset_geom():
+    offset = gripper(cube_pos="0.01 0 0.015", geom_pos="-0.007 0 0.02")
+    moved = gripper(cube_pos="0.003 0 0.035")
+    a, b = mjx_hand.default_task(offset), mjx_hand.default_task(moved)
+    np.testing.assert_allclose(a.targets, b.targets, atol=1e-12)
+    np.testing.assert_allclose(a.points, b.points, atol=1e-5)
+    np.testing.assert_allclose(a.targets[:, 0], [0.003 - 0.028, 0.003 + 0.028], atol=1e-12)
