@@ -66,6 +66,9 @@ class _Recorder(NamedTuple):
     palm: slice
     actuator_force: slice
     contacts: slice
+    contact_tips: tuple
+    """The fingertip each contact sensor counts for (one per pair of a fingertip's and the
+    object's rigid parts' bodies: :func:`_contact_pairs`)."""
 
 
 def threads() -> int:
@@ -370,11 +373,16 @@ class _Records:
         else:
             a["object_quat"][rows, ..., 0] = 1.0
         if recorder.contacts.stop > recorder.contacts.start:  # else no object: zeros
-            slots = (recorder.contacts.stop - recorder.contacts.start) // (F * _CONDATA)
+            P = len(recorder.contact_tips)
+            slots = (recorder.contacts.stop - recorder.contacts.start) // (P * _CONDATA)
             contacts = frame_sensors[..., recorder.contacts].reshape(
-                *step.shape, F, slots, _CONDATA
+                *step.shape, P, slots, _CONDATA
             )
-            a["contact_force"][rows] = contacts[..., 1].sum(-1)  # (found, normal, t1, t2) per slot
+            normal = contacts[..., 1].sum(-1)  # (found, normal, t1, t2) per slot: (b, K, P)
+            force = np.zeros((*step.shape, F))
+            for p, f in enumerate(recorder.contact_tips):  # each fingertip's pairs
+                force[..., f] += normal[..., p]
+            a["contact_force"][rows] = force
             self.max_found = max(self.max_found, int(contacts[..., 0, 0].max(initial=0)))
         a["tracking_error"][rows] = np.max(np.abs(a["q"][rows] - a["q_ref"][rows]), axis=-1)
         a["effort"][rows] = np.sum(np.square(frame_sensors[..., recorder.actuator_force]), axis=-1)
@@ -496,15 +504,15 @@ def _recorder(hand: Hand, slots: int) -> _Recorder:
             objname=name(mujoco.mjtObj.mjOBJ_ACTUATOR, a),
         )
     # Contact with the object only (none without an object: zeros, as on MJX).
-    tips = hand.fingertip_body_ids if hand.object_body_id is not None else ()
-    for b in tips:
+    pairs = _contact_pairs(m0, hand) if hand.object_body_id is not None else []
+    for _, tip_body, object_body in pairs:
         sensor = spec.add_sensor(
             type=mujoco.mjtSensor.mjSENS_CONTACT,
             objtype=mujoco.mjtObj.mjOBJ_BODY,
-            objname=name(mujoco.mjtObj.mjOBJ_BODY, int(b)),
+            objname=name(mujoco.mjtObj.mjOBJ_BODY, tip_body),
         )
         sensor.reftype = mujoco.mjtObj.mjOBJ_BODY
-        sensor.refname = name(mujoco.mjtObj.mjOBJ_BODY, hand.object_body_id)
+        sensor.refname = name(mujoco.mjtObj.mjOBJ_BODY, object_body)
         # data = found | force (bits of mjtConDataField), the strongest ``slots`` contacts.
         sensor.intprm[0] = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (
             1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE)
@@ -516,12 +524,29 @@ def _recorder(hand: Hand, slots: int) -> _Recorder:
     fingertips = slice(start, start + 3 * F)
     palm = slice(fingertips.stop, fingertips.stop + 3)
     actuator_force = slice(palm.stop, palm.stop + nu)
-    contacts = slice(actuator_force.stop, actuator_force.stop + _CONDATA * slots * len(tips))
+    contacts = slice(actuator_force.stop, actuator_force.stop + _CONDATA * slots * len(pairs))
     if contacts.stop != m.nsensordata:
         raise RuntimeError(
             f"recording sensors take {m.nsensordata - start} values, expected {contacts.stop - start}"
         )
-    return _Recorder(m, spec, fingertips, palm, actuator_force, contacts)
+    contact_tips = tuple(f for f, _, _ in pairs)
+    return _Recorder(m, spec, fingertips, palm, actuator_force, contacts, contact_tips)
+
+
+def _contact_pairs(m: mujoco.MjModel, hand: Hand) -> list[tuple[int, int, int]]:
+    """``(fingertip, body, object body)`` for each pair of bodies whose contacts count for a
+    fingertip: a body of the fingertip body's rigid part (the bodies welded to it, MuJoCo's
+    ``body_weldid``) and one of the object's, each with geoms (as the MJX rollout counts)."""
+    weld = m.body_weldid
+    has_geoms = np.bincount(m.geom_bodyid, minlength=m.nbody) > 0
+    part = lambda b: [int(x) for x in np.flatnonzero((weld == weld[b]) & has_geoms)]  # noqa: E731
+    object_parts = part(hand.object_body_id)
+    return [
+        (f, tip, obj)
+        for f, b in enumerate(hand.fingertip_body_ids)
+        for tip in part(int(b))
+        for obj in object_parts
+    ]
 
 
 @functools.lru_cache(maxsize=8)

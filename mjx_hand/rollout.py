@@ -364,7 +364,9 @@ def _record(hand, model, data, q_ref, fingertip_bodies, object_body, object_qpos
 
 
 def fingertip_contact_forces(hand: Hand, model, data, fingertip_bodies, object_body) -> jax.Array:
-    """(F,) normal contact force [N] between each fingertip's body and the object."""
+    """(F,) normal contact force [N] between each fingertip and the object: every contact
+    between a geom of the fingertip body's rigid part (the bodies welded to it, MuJoCo's
+    ``body_weldid``) and one of the object's (its body and the bodies welded to it)."""
     contact = data._impl.contact
     efc_force = data._impl.efc_force
     if contact.dist.shape[0] == 0 or object_body < 0:
@@ -380,12 +382,12 @@ def fingertip_contact_forces(hand: Hand, model, data, fingertip_bodies, object_b
         rows = 2 * (int(dim[c]) - 1) if (pyramidal and dim[c] > 1) else 1
         normals.append(jnp.sum(efc_force[address[c] : address[c] + rows]))
     normal = jnp.stack(normals)  # (ncon,)
-    bodies = jnp.asarray(hand.mj_model.geom_bodyid)[contact.geom]  # (ncon, 2)
+    weld = np.asarray(hand.mj_model.body_weldid)
+    bodies = jnp.asarray(weld[hand.mj_model.geom_bodyid])[contact.geom]  # (ncon, 2) rigid parts
     active = contact.dist <= contact.includemargin
-    touches_object = (bodies[:, 0] == object_body) | (bodies[:, 1] == object_body)
-    on_tip = (bodies[:, :1] == fingertip_bodies[None, :]) | (
-        bodies[:, 1:] == fingertip_bodies[None, :]
-    )  # (ncon, F)
+    obj, tips = weld[object_body], weld[fingertip_bodies]
+    touches_object = (bodies[:, 0] == obj) | (bodies[:, 1] == obj)
+    on_tip = (bodies[:, :1] == tips[None, :]) | (bodies[:, 1:] == tips[None, :])  # (ncon, F)
     weight = (active & touches_object)[:, None] & on_tip
     return jnp.sum(jnp.where(weight, normal[:, None], 0.0), axis=0)
 

@@ -541,8 +541,9 @@ def replay(hand, plans, options):
     """An independent C MuJoCo reference for ``cpu_rollout``: the plans' open-loop inputs
     stepped one ``mj_step`` at a time, with the mocap bodies at keyframe 0's pose (read
     from the model here); at each recorded frame's last step (whose forward pass ``d``
-    holds after ``mj_step``) the fingertip sites, every fingertip-object contact's normal
-    force by ``mj_contactForce``, the effort and the most contacts of one fingertip."""
+    holds after ``mj_step``) the fingertip sites, the normal force by ``mj_contactForce`` of
+    every contact between a fingertip's rigid body and the object's (the bodies welded
+    together, by ``body_weldid``), the effort and the most contacts of one fingertip."""
     config = mjx_hand.control.make_config(
         hand, float(np.max(plans.duration)), velocity_feedforward=False, lift_height=0.0,
         lift_start=None, lift_duration=0.5, remat=False, differentiable=False,
@@ -569,11 +570,12 @@ def replay(hand, plans, options):
             out["fingertips"][b, k] = d.site_xpos[hand.fingertip_site_ids]
             out["effort"][b, k] = np.sum(np.square(d.actuator_force))
             force, touching = np.zeros(6), np.zeros(F, int)
+            weld = m.body_weldid
             for i in range(d.ncon):
                 c = d.contact[i]
-                bodies = {int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])}
+                bodies = {int(weld[m.geom_bodyid[c.geom1]]), int(weld[m.geom_bodyid[c.geom2]])}
                 for f, tip in enumerate(hand.fingertip_body_ids):
-                    if bodies == {int(tip), hand.object_body_id}:
+                    if bodies == {int(weld[tip]), int(weld[hand.object_body_id])}:
                         mujoco.mj_contactForce(m, d, i, force)
                         out["contact"][b, k, f] += force[0]
                         touching[f] += 1
@@ -602,6 +604,33 @@ def test_c_mujoco_sums_every_contact_of_a_fingertip():
     again = mjx_hand.cpu_rollout(hand, plans, **options)  # with the width it found
     for field in mjx_hand.Rollout._fields:
         np.testing.assert_array_equal(getattr(again, field), getattr(out, field), field)
+
+
+def test_contacts_count_for_the_rigid_fingertip_and_object():
+    """The fingertip site on a geomless body welded below the pads, and the object's top
+    on a body welded to it: the contacts of the welded bodies count (both backends counted
+    none: 0 N recorded against about 2 N pressed; MJX agrees with C MuJoCo on these models
+    to 1.4e-4 N, checked by hand, not here: an MJX compile)."""
+    text = open(PRESSER).read()
+    tip_below = text.replace(
+        '<site name="press_tip" pos="0 0 -0.005" size="0.003"/>',
+        '<body name="tip_marker" pos="0 0 -0.005"><site name="press_tip" size="0.003"/></body>',
+    )
+    top_welded = text.replace(
+        '<geom name="block" type="box" size="0.03 0.03 0.02" mass="0.2"/>',
+        '<geom name="block" type="box" size="0.03 0.03 0.01" pos="0 0 -0.01" mass="0.1"/>'
+        '<body name="block_top" pos="0 0 0.01">'
+        '<geom name="block_top" type="box" size="0.03 0.03 0.01" mass="0.1"/></body>',
+    )
+    plans = pressing_plans()
+    options = dict(ctrl_dt=CTRL_DT, horizon=0.5, stride=STRIDE)
+    for model in (tip_below, top_welded):
+        assert model != text
+        hand = mjx_hand.Hand.load(model)
+        out = mjx_hand.cpu_rollout(hand, plans, **options)
+        expected = replay(hand, plans, options)
+        assert np.all(expected["contact"][:, -1] > 1.0)  # pressing
+        np.testing.assert_allclose(out.contact_force, expected["contact"], rtol=1e-9, atol=1e-12)
 
 
 def test_c_mujoco_records_unnamed_actuators_and_bodies():
