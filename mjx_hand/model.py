@@ -361,9 +361,7 @@ class Hand:
         mocap_id = int(m.body_mocapid[palm]) if m.body_mocapid[palm] >= 0 else None
 
         couplings = _couplings(m, joints)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            device_model = mjx.put_model(m)
+        device_model = put_model(m, spec)
         return cls(
             mj_model=m,
             model=device_model,
@@ -384,6 +382,26 @@ class Hand:
             tendon=tendon,
             spec=spec,
         )
+
+
+def without_sensors(spec: mujoco.MjSpec) -> mujoco.MjSpec:
+    """A copy of ``spec`` with no sensors (everything else, and every id, the same)."""
+    bare = spec.copy()
+    for sensor in list(bare.sensors):
+        bare.delete(sensor)
+    return bare
+
+
+def put_model(m: mujoco.MjModel, spec: mujoco.MjSpec | None = None) -> mjx.Model:
+    """``mjx.put_model`` of ``m``, leaving out its sensors where it has any and ``spec`` (the
+    spec ``m`` was compiled from) is given: no rollout reads them (the recording is its own),
+    MJX would compute them at every step, and it refuses some kinds (``touch``, ``contact``
+    matching bodies), which made such a hand impossible to load."""
+    if m.nsensor and spec is not None:
+        m = without_sensors(spec).compile()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return mjx.put_model(m)
 
 
 def _hand_mocap_bodies(m: mujoco.MjModel, hand_bodies: set) -> list[int]:

@@ -33,7 +33,7 @@ import numpy as np
 
 from lspb_jax import _validate
 from mjx_hand import _checks
-from mjx_hand.model import Hand, compile_spec, lowest_offset, mjx
+from mjx_hand.model import Hand, compile_spec, lowest_offset, mjx, without_sensors
 
 RANGES = {"radius": (0.8, 1.2), "mass": (0.5, 2.0), "friction": (0.4, 1.0), "placement": 0.01}
 """The default randomization: radius +-20%, mass x0.5-2, friction 0.4-1.0, placement +-1 cm."""
@@ -231,7 +231,10 @@ def model_axes(model: mjx.Model, batched: tuple[int, ...]):
 
 @functools.lru_cache(maxsize=8)
 def _batched_model(hand: Hand, key) -> BatchedModel:
-    models = object_models(hand, Objects.from_key(key))
+    spec = (
+        hand.spec if hand.spec is None or not hand.mj_model.nsensor else without_sensors(hand.spec)
+    )
+    models = object_models(hand, Objects.from_key(key), spec=spec)  # no sensors: as put_model
     # Concrete arrays even when first called under a trace (the cache outlives it).
     with jax.ensure_compile_time_eval(), jax.numpy_rank_promotion("allow"):
         puts = [mjx.put_model(m) for m in models]

@@ -633,6 +633,25 @@ def test_contacts_count_for_the_rigid_fingertip_and_object():
         np.testing.assert_allclose(out.contact_force, expected["contact"], rtol=1e-9, atol=1e-12)
 
 
+def test_a_hand_with_sensors_mjx_refuses_loads():
+    """A hand with a ``touch`` and a body ``contact`` sensor of its own (MJX's put_model
+    refuses the latter): it loads, its MJX model leaves the sensors out (nothing reads
+    them), and C MuJoCo records the same as without them."""
+    text = open(GRIPPER).read()
+    sensed = text.replace(
+        "</actuator>",
+        '</actuator>\n  <sensor><touch site="lf_fingertip"/>'
+        '<contact body1="left_outer" body2="cube" data="found force"/></sensor>',
+    )
+    hand, plain = mjx_hand.Hand.load(sensed), mjx_hand.Hand.load(text)
+    assert hand.mj_model.nsensor == 2 and hand.model.nsensor == 0
+    options = dict(ctrl_dt=CTRL_DT, horizon=0.3, stride=STRIDE)
+    out = mjx_hand.cpu_rollout(hand, closing_plans(), **options)
+    expected = mjx_hand.cpu_rollout(plain, closing_plans(), **options)
+    for field in mjx_hand.Rollout._fields:
+        np.testing.assert_array_equal(getattr(out, field), getattr(expected, field), field)
+
+
 def test_c_mujoco_records_unnamed_actuators_and_bodies():
     """The recording sensors name what they read: an unnamed actuator and an unnamed
     fingertip body are given names (MuJoCo refused the sensors before), and the effort
