@@ -172,6 +172,20 @@ def edit_spec(spec: mujoco.MjSpec, hand: Hand, variant: Objects) -> mujoco.MjSpe
     scale = float(variant.radius_scale[0])
     if not scale > 0 or not float(variant.mass_scale[0]) > 0 or not float(variant.friction[0]) > 0:
         raise ValueError(f"object variant {variant} must have positive scales and friction")
+    kind = int(m.geom_type[geom_id])
+    if kind in (int(mujoco.mjtGeom.mjGEOM_MESH), int(mujoco.mjtGeom.mjGEOM_SDF)) and scale != 1.0:
+        raise ValueError(
+            f"object variant radius_scale = {scale}: the object is a mesh, whose size a geom "
+            "does not set; randomize a primitive object (sphere, box, cylinder), or pass "
+            "radius_scale 1"
+        )
+    pairs = [p for p in spec.pairs if geom_name and geom_name in (p.geomname1, p.geomname2)]
+    if pairs:
+        raise ValueError(
+            f"the object's geom {geom_name!r} is in explicit contact pairs "
+            f"({[p.name or (p.geomname1, p.geomname2) for p in pairs]}), whose friction "
+            "overrides the geom's: its friction cannot be randomized"
+        )
     geom.size = np.asarray(geom.size) * scale
     geom.pos = np.asarray(geom.pos) * scale
     geom.mass = float(m.body_mass[hand.object_body_id]) * float(variant.mass_scale[0])

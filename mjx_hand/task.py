@@ -3,9 +3,12 @@
 Fingertip targets lie on the object's surface, each on the horizontal ray
 from the object's centre (its geom's, which may sit off the body's origin)
 towards the finger's root (the finger's first body below the hand's common
-base; at the start pose, the mocap bodies at keyframe 0's pose), at the
-object's horizontal radius minus a small ``press`` depth (so the closed
-fingers push on it). Where two such rays are closer than the fingertips'
+base; at the start pose, the mocap bodies at keyframe 0's pose), a small
+``press`` depth inside the surface along that ray (so the closed fingers push
+on it): a sphere's radius minus ``press``; for a box, a cylinder or another
+shape, the ray's hit on the geom in its own pose, less ``press`` (on a face
+the ray meets at an angle, the depth normal to it is ``press`` times the
+cosine). Where two such rays are closer than the fingertips'
 width plus ``gap`` on the object (fingers side by side, as on four-finger
 hands), they are spread apart around the object until they are not (or, for
 many fingers, evenly). The via points come from inverse kinematics (C
@@ -84,7 +87,7 @@ def default_task(
     mujoco.mj_forward(m, d)
     centre = d.geom_xpos[geom].copy()  # the geom's centre, which may sit off its body's origin
     radius = float(m.geom_size[geom, 0])  # sphere/cylinder radius, box half-size in x
-    if not press < radius:
+    if m.geom_type[geom] == int(mujoco.mjtGeom.mjGEOM_SPHERE) and not press < radius:
         raise ValueError(
             f"press = {press} m must be less than the object's radius {radius} m (the targets "
             "would pass through its centre)"
@@ -102,8 +105,14 @@ def default_task(
     direction /= length
     widths = np.array([_fingertip_width(m, hand, f) for f in range(hand.num_fingertips)])
     direction = _spread(direction, (widths + gap) / max(radius - press, 1e-6))
-    grasp = centre + (radius - press) * direction
-    approach = centre + (radius + standoff) * direction
+    surface = _surface_distance(m, d, geom, centre, direction)[:, None]  # (F, 1)
+    if not press < surface.min():
+        raise ValueError(
+            f"press = {press} m must be less than the object's depth {surface.min()} m along "
+            "a finger's direction (the target would pass through its centre)"
+        )
+    grasp = centre + (surface - press) * direction
+    approach = centre + (surface + standoff) * direction
     solved = solve_ik(
         hand, np.stack([approach, grasp]), q_init=np.stack([start_q, start_q]), iterations=100,
         backend="mujoco",
@@ -112,6 +121,23 @@ def default_task(
     durations = np.asarray(durations, np.float32)
     accels = 2.0 * np.asarray(lspb_jax.accel_bounds(points, durations)) + 1.0
     return Task(points, durations, accels.astype(np.float32), grasp, np.asarray(solved.residual))
+
+
+def _surface_distance(m, d, geom: int, centre: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """(F,) how far the geom's surface is from ``centre`` along each unit ``direction``: a
+    sphere's radius, or (a box, a cylinder, any other shape, in its own pose) a ray cast back
+    towards the centre from outside."""
+    if m.geom_type[geom] == int(mujoco.mjtGeom.mjGEOM_SPHERE):
+        return np.full(len(direction), float(m.geom_size[geom, 0]))
+    far = 1.0 + 2.0 * float(m.geom_rbound[geom])  # outside the geom
+    pos, mat, size = d.geom_xpos[geom], d.geom_xmat[geom], m.geom_size[geom]
+    hits = [
+        mujoco.mju_rayGeom(pos, mat, size, centre + far * u, -u, int(m.geom_type[geom]))
+        for u in direction
+    ]
+    if min(hits) < 0:
+        raise ValueError("default_task: a ray from a finger's side misses the object's geom")
+    return far - np.array(hits)
 
 
 def _finger_roots(m: mujoco.MjModel, d: mujoco.MjData, hand: Hand) -> np.ndarray:

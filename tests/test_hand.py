@@ -652,6 +652,35 @@ def test_a_hand_with_sensors_mjx_refuses_loads():
         np.testing.assert_array_equal(getattr(out, field), getattr(expected, field), field)
 
 
+def test_object_variants_the_model_would_ignore_are_refused():
+    """Randomized objects where the edit would not take: a mesh object's size (the geom's
+    size does not scale a mesh; the body was still moved, floating it 3.6 mm at x1.18), and
+    friction under an explicit contact pair (whose friction overrides the geom's)."""
+    from mjx_hand.objects import Objects, object_models
+
+    text = open(GRIPPER).read()
+    larger = Objects(np.array([1.18]), np.ones(1), np.full(1, 0.7), np.zeros((1, 2)))
+    mesh = text.replace(
+        '<geom name="cube_geom" type="box" size="0.02 0.02 0.02"',
+        '<geom name="cube_geom" type="mesh" mesh="cube"',
+    ).replace(
+        "<worldbody>",
+        '<asset><mesh name="cube" vertex="-.02 -.02 -.02 .02 -.02 -.02 -.02 .02 -.02 '
+        '.02 .02 -.02 -.02 -.02 .02 .02 -.02 .02 -.02 .02 .02 .02 .02 .02"/></asset>\n  <worldbody>',
+    )
+    with pytest.raises(ValueError, match="the object is a mesh"):
+        object_models(mjx_hand.Hand.load(mesh), larger)
+    same_size = larger._replace(radius_scale=np.ones(1))
+    assert len(object_models(mjx_hand.Hand.load(mesh), same_size)) == 1  # mass, friction: fine
+    paired = text.replace(
+        "</actuator>",
+        '</actuator>\n  <contact><pair geom1="floor" geom2="cube_geom" friction="1.5 1.5 0.005 '
+        '0.0001 0.0001"/></contact>',
+    )
+    with pytest.raises(ValueError, match="explicit contact pairs"):
+        object_models(mjx_hand.Hand.load(paired), same_size)
+
+
 def test_c_mujoco_records_unnamed_actuators_and_bodies():
     """The recording sensors name what they read: an unnamed actuator and an unnamed
     fingertip body are given names (MuJoCo refused the sensors before), and the effort

@@ -196,3 +196,27 @@ def test_default_task_aims_at_a_sideways_offset_geom():
     np.testing.assert_allclose(a.targets, b.targets, atol=1e-12)
     np.testing.assert_allclose(a.points, b.points, atol=1e-5)
     np.testing.assert_allclose(a.targets[:, 0], [0.003 - 0.028, 0.003 + 0.028], atol=1e-12)
+
+
+def test_default_task_presses_a_box_on_the_face_each_ray_meets():
+    """A box object on the default hand (three fingers around it): each target is on its
+    finger's ray, ``press`` inside where the ray meets the box, by the box's own geometry
+    (the distance to the face along the ray, computed here in the box's frame). Before,
+    every ray used the x half-size, 3-4 mm too deep off the x axis."""
+    sizes = np.array([0.03, 0.02, 0.025])
+    hand = mjx_hand.Hand.load(object_shape="box", object_size=tuple(sizes))
+    press = 0.002
+    task = mjx_hand.default_task(hand, press=press)
+    m, d = hand.mj_model, keyframe_data(hand, hand.qpos0[hand.qpos_ids])
+    geom = int(np.flatnonzero(m.geom_bodyid == hand.object_body_id)[0])
+    centre, frame = d.geom_xpos[geom], d.geom_xmat[geom].reshape(3, 3)
+    oblique = 0
+    for target in task.targets:
+        ray = target - centre
+        assert abs(ray[2]) < 1e-12  # horizontal
+        reach = np.linalg.norm(ray)
+        local = frame.T @ (ray / reach)
+        face = np.min(sizes[np.abs(local) > 1e-12] / np.abs(local[np.abs(local) > 1e-12]))
+        np.testing.assert_allclose(reach, face - press, atol=1e-9)
+        oblique += abs(face - sizes[0]) > 1e-3
+    assert oblique >= 1  # a ray that meets a face other than x's
