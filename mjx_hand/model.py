@@ -393,15 +393,18 @@ def without_sensors(spec: mujoco.MjSpec) -> mujoco.MjSpec:
 
 
 def put_model(m: mujoco.MjModel, spec: mujoco.MjSpec | None = None) -> mjx.Model:
-    """``mjx.put_model`` of ``m``, leaving out its sensors where it has any and ``spec`` (the
-    spec ``m`` was compiled from) is given: no rollout reads them (the recording is its own),
-    MJX would compute them at every step, and it refuses some kinds (``touch``, ``contact``
-    matching bodies), which made such a hand impossible to load."""
-    if m.nsensor and spec is not None:
-        m = without_sensors(spec).compile()
+    """``mjx.put_model`` of ``m``; where MJX refuses one of its sensors (``touch``, ``contact``
+    matching bodies, which made such a hand impossible to load) and ``spec`` (the spec ``m``
+    was compiled from) is given, of ``m`` without its sensors: no rollout reads them (the
+    recording is its own)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return mjx.put_model(m)
+        try:
+            return mjx.put_model(m)
+        except NotImplementedError:
+            if not m.nsensor or spec is None:
+                raise
+            return mjx.put_model(without_sensors(spec).compile())
 
 
 def _hand_mocap_bodies(m: mujoco.MjModel, hand_bodies: set) -> list[int]:

@@ -245,10 +245,10 @@ def model_axes(model: mjx.Model, batched: tuple[int, ...]):
 
 @functools.lru_cache(maxsize=8)
 def _batched_model(hand: Hand, key) -> BatchedModel:
-    spec = (
-        hand.spec if hand.spec is None or not hand.mj_model.nsensor else without_sensors(hand.spec)
-    )
-    models = object_models(hand, Objects.from_key(key), spec=spec)  # no sensors: as put_model
+    spec = hand.spec
+    if hand.model.nsensor != hand.mj_model.nsensor:  # the hand's MJX model left them out
+        spec = without_sensors(spec)
+    models = object_models(hand, Objects.from_key(key), spec=spec)
     # Concrete arrays even when first called under a trace (the cache outlives it).
     with jax.ensure_compile_time_eval(), jax.numpy_rank_promotion("allow"):
         puts = [mjx.put_model(m) for m in models]
