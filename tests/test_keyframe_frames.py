@@ -163,14 +163,16 @@ def test_default_task_grasps_at_the_keyframes_mocap_pose():
     reached = keyframe_data(hand, task.points[2].astype(np.float64)).site_xpos
     assert np.linalg.norm(reached[hand.fingertip_site_ids] - task.targets, axis=-1).max() < 1e-3
     # The targets lie on the horizontal rays from the cube's centre towards the fingers'
-    # roots (left, right: the palm's turn shows in their direction), 2 mm inside.
+    # roots (left, right: the palm's turn shows in their direction), 2 mm inside the
+    # face the ray meets (the cube's half-size 3 cm over the ray's larger component).
     start = keyframe_data(hand)
     cube = start.geom_xpos[int(hand.mj_model.body_geomadr[hand.object_body_id])]
     for target, root in zip(task.targets, ("left", "right"), strict=True):
         ray = start.body(root).xpos[:2] - cube[:2]
         towards = target[:2] - cube[:2]
         assert abs(ray[0] * towards[1] - ray[1] * towards[0]) < 1e-12 and ray @ towards > 0
-        np.testing.assert_allclose(np.linalg.norm(towards), 0.03 - 0.002, atol=1e-12)
+        face = 0.03 / np.max(np.abs(towards / np.linalg.norm(towards)))
+        np.testing.assert_allclose(np.linalg.norm(towards), face - 0.002, atol=1e-12)
     assert abs(task.targets[0, 1] - task.targets[1, 1]) > 1e-3  # turned off the x axis
 
 
