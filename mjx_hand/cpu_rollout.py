@@ -165,12 +165,7 @@ def _simulate(hand, flat, config, qpos, reference, objects, slots, num_threads, 
     count = flat.points.shape[0]
     models = variant_models(hand, objects, count, slots)
     initial, controls, spec, q_ref = open_loop_inputs(
-        hand,
-        flat,
-        config,
-        qpos,
-        reference,
-        models=None if objects is None else models,
+        hand, flat, config, qpos, reference, models=None if objects is None else models
     )
     nstep = config.num_ticks * config.substeps
     if chunk_size is None:  # two chunks are alive at once: one recorded, one running
@@ -300,7 +295,8 @@ class _Records:
         self.arrays = arrays
         self.diverged = diverged
         self.max_found = 0
-        """The most contacts one fingertip had with the object in a recorded frame."""
+        """The most contacts one contact sensor (a fingertip's body and an object's) found
+        in a recorded frame."""
 
     @classmethod
     def empty(cls, hand: Hand, config: control.Config, count: int) -> _Records:

@@ -87,11 +87,6 @@ def default_task(
     mujoco.mj_forward(m, d)
     centre = d.geom_xpos[geom].copy()  # the geom's centre, which may sit off its body's origin
     radius = float(m.geom_size[geom, 0])  # sphere/cylinder radius, box half-size in x
-    if m.geom_type[geom] == int(mujoco.mjtGeom.mjGEOM_SPHERE) and not press < radius:
-        raise ValueError(
-            f"press = {press} m must be less than the object's radius {radius} m (the targets "
-            "would pass through its centre)"
-        )
     start_q = hand.qpos0[hand.qpos_ids]
     direction = _finger_roots(m, d, hand) - centre
     direction[:, 2] = 0.0

@@ -185,7 +185,7 @@ def test_objects_tasks_loader_and_ik(setup):
            qpos=np.full(nq, np.nan), backend="mujoco")  # fmt: skip
     raises(re.escape("lift_height = inf must be finite [m]"), mjx_hand.pick_task, hand,
            lift_height=math.inf)  # fmt: skip
-    raises(re.escape("press = 0.05 m must be less than the object's radius 0.03 m"),
+    raises(re.escape("press = 0.05 m must be less than the object's depth 0.03 m along a finger"),
            mjx_hand.default_task, hand, press=0.05)  # fmt: skip
 
 

@@ -696,36 +696,21 @@ def test_c_mujoco_records_unnamed_actuators_and_bodies():
     np.testing.assert_allclose(out.contact_force, expected["contact"], rtol=1e-9, atol=1e-12)
 
 
-MOCAP_TURNED = """
-<mujoco>
-  <option timestep="0.002"/>
-  <worldbody>
-    <body name="palm" mocap="true" pos="0 0 0.2">
-      <geom type="box" size="0.03 0.03 0.01" contype="0" conaffinity="0"/>
-      <body name="finger" pos="0.05 0 0">
-        <joint name="bend" type="hinge" axis="0 1 0" range="-1 1" damping="0.05" armature="0.001"/>
-        <geom type="capsule" fromto="0 0 0 0 0 -0.05" size="0.007" contype="0" conaffinity="0"/>
-        <site name="f_tip" pos="0 0 -0.05"/>
-      </body>
-    </body>
-  </worldbody>
-  <actuator><position name="bend" joint="bend" kp="5" kv="0.1"/></actuator>
-  <keyframe><key qpos="0" mpos="0 0 0.2" mquat="0.7071068 0 0 0.7071068"/></keyframe>
-</mujoco>
-"""
+TURNED_PALM = os.path.join(os.path.dirname(__file__), "models", "turned_palm.xml")
 
 
 def test_c_mujoco_keeps_the_keyframes_mocap_orientation():
-    """Keyframe 0 turns the mocap palm 90 degrees about z: the fingertips are recorded
+    """Keyframe 0 moves the mocap palm and turns it 90 degrees about z: the fingertips are recorded
     turned with it (mujoco.rollout reset the mocap orientation to the body's, 5 cm off)."""
-    hand = mjx_hand.Hand.load(MOCAP_TURNED)
+    hand = mjx_hand.Hand.load(TURNED_PALM)
     plans = lspb_jax.plan_numpy(
         np.array([[[0.0], [0.3]]], np.float32), np.full((1, 1), 0.3, np.float32), 20.0
     )
     options = dict(ctrl_dt=CTRL_DT, horizon=0.4, stride=STRIDE)
     out = mjx_hand.cpu_rollout(hand, plans, **options)
     expected = replay(hand, plans, options)
-    assert abs(expected["fingertips"][0, -1, 0, 1]) > 0.04  # turned onto the y axis
+    offset = expected["fingertips"][0, -1, 0, :2] - hand.mj_model.key_mpos[0][:2]
+    assert offset[1] > 0.03 and abs(offset[0]) < 0.01  # the finger turned onto the y axis
     np.testing.assert_allclose(out.fingertips, expected["fingertips"], atol=1e-12)
     # MJX would leave the palm's children at the model's pose: refused by name.
     with pytest.raises(ValueError, match="mocap body that the fingers hang from"):

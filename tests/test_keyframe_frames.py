@@ -9,6 +9,8 @@ keyframe's mocap pose set on the data, and the same model with the geom's
 offset moved into its body's position.
 """
 
+import os
+
 import mujoco
 import numpy as np
 import pytest
@@ -17,87 +19,30 @@ import mjx_hand
 from mjx_hand.ik import fingertip_positions, to_world
 
 # One finger on a mocap palm; keyframe 0 turns the palm 90 deg about z and moves it.
-TURNED_PALM = """
-<mujoco model="turned_palm">
-  <compiler angle="radian"/>
-  <option timestep="0.002"/>
-  <worldbody>
-    <body name="palm" mocap="true" pos="0 0 0.2">
-      <geom type="box" size="0.03 0.03 0.01" contype="0" conaffinity="0"/>
-      <body name="finger" pos="0.05 0 0">
-        <joint name="bend" type="hinge" axis="0 1 0" range="-1 1" damping="0.05"
-               armature="0.001"/>
-        <geom type="capsule" fromto="0 0 0 0 0 -0.05" size="0.007" contype="0" conaffinity="0"/>
-        <site name="f_tip" pos="0 0 -0.05"/>
-      </body>
-    </body>
-  </worldbody>
-  <actuator><position name="bend_servo" joint="bend" kp="5" kv="0.1"/></actuator>
-  <keyframe>
-    <key name="home" qpos="0" mpos="0.02 -0.03 0.25" mquat="0.7071068 0 0 0.7071068"/>
-  </keyframe>
-</mujoco>
-"""
+TURNED_PALM = os.path.join(os.path.dirname(__file__), "models", "turned_palm.xml")
 
-# A two-finger gripper (tests/models/two_finger_gripper.xml) around a 6 cm cube; {palm}
-# makes the base a mocap body, {key} adds a keyframe, {cube_pos} / {geom_pos} place the
+# The two-finger gripper (tests/models/two_finger_gripper.xml) around a 6 cm cube; ``palm``
+# makes the base a mocap body, ``key`` adds a keyframe, ``cube_pos`` / ``geom_pos`` place the
 # cube's body and its geom in the body. A free body: at qpos0 its centre is held at the
 # fingertips' height, 3.5 cm above the floor by default, where the fingers reach its sides.
-GRIPPER = """
-<mujoco model="gripper">
-  <compiler angle="radian"/>
-  <option timestep="0.002" iterations="4" ls_iterations="6" cone="pyramidal"/>
-  <default>
-    <joint damping="0.05" armature="0.001"/>
-    <geom contype="0" conaffinity="0" density="600"/>
-    <position kp="4" kv="0.1" forcerange="-2 2"/>
-  </default>
-  <worldbody>
-    <geom name="floor" type="plane" size="0.3 0.3 0.01" contype="1" conaffinity="2"/>
-    <body name="base" pos="0 0 0.12" {palm}>
-      <geom type="box" size="0.04 0.02 0.01"/>
-      <body name="left" pos="-0.03 0 -0.01">
-        <joint name="lf_swing" type="hinge" axis="0 1 0" range="-0.8 0.8"/>
-        <geom type="capsule" fromto="0 0 0 0 0 -0.04" size="0.007"/>
-        <body name="left_outer" pos="0 0 -0.04">
-          <joint name="lf_bend" type="hinge" axis="0 1 0" range="-0.2 1.2"/>
-          <geom name="left_pad" type="capsule" fromto="0 0 0 0 0 -0.035" size="0.007"
-                contype="2" conaffinity="1"/>
-          <site name="lf_fingertip" pos="0 0 -0.035" size="0.004"/>
-        </body>
-      </body>
-      <body name="right" pos="0.03 0 -0.01">
-        <joint name="rf_swing" type="hinge" axis="0 -1 0" range="-0.8 0.8"/>
-        <geom type="capsule" fromto="0 0 0 0 0 -0.04" size="0.007"/>
-        <body name="right_outer" pos="0 0 -0.04">
-          <joint name="rf_bend" type="hinge" axis="0 -1 0" range="-0.2 1.2"/>
-          <geom name="right_pad" type="capsule" fromto="0 0 0 0 0 -0.035" size="0.007"
-                contype="2" conaffinity="1"/>
-          <site name="rf_fingertip" pos="0 0 -0.035" size="0.004"/>
-        </body>
-      </body>
-    </body>
-    <body name="cube" pos="{cube_pos}">
-      <freejoint name="cube_free"/>
-      <geom name="cube_geom" type="box" pos="{geom_pos}" size="0.03 0.03 0.03" mass="0.05"
-            contype="1" conaffinity="3" friction="1 0.01 0.001"/>
-    </body>
-  </worldbody>
-  <actuator>
-    <position name="m_lf_swing" joint="lf_swing" ctrlrange="-0.8 0.8"/>
-    <position name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 1.2"/>
-    <position name="m_rf_swing" joint="rf_swing" ctrlrange="-0.8 0.8"/>
-    <position name="m_rf_bend" joint="rf_bend" ctrlrange="-0.2 1.2"/>
-  </actuator>
-  {key}
-</mujoco>
-"""
+GRIPPER_FILE = os.path.join(os.path.dirname(__file__), "models", "two_finger_gripper.xml")
 
 
 def gripper(cube_pos="0 0 0.035", geom_pos="0 0 0", palm="", key=""):
-    return mjx_hand.Hand.load(
-        GRIPPER.format(cube_pos=cube_pos, geom_pos=geom_pos, palm=palm, key=key)
+    text = open(GRIPPER_FILE).read()
+    cube = text[
+        text.index('<body name="cube"') : text.index("</body>", text.index('<body name="cube"'))
+    ]
+    text = text.replace(
+        cube,
+        f'<body name="cube" pos="{cube_pos}">\n      <freejoint name="cube_free"/>\n'
+        f'      <geom name="cube_geom" type="box" pos="{geom_pos}" size="0.03 0.03 0.03" '
+        'mass="0.05" contype="1" conaffinity="3" friction="1 0.01 0.001"/>\n    ',
     )
+    text = text.replace(
+        '<body name="base" pos="0 0 0.12">', f'<body name="base" pos="0 0 0.12" {palm}>'
+    )
+    return mjx_hand.Hand.load(text.replace("</mujoco>", f"{key}\n</mujoco>"))
 
 
 def keyframe_data(hand, q=None):
