@@ -614,15 +614,42 @@ def _edit_object(spec, object_body, shape, size, mass, friction) -> None:
     return bodies[0], geom
 
 
-def lowest_offset(m: mujoco.MjModel, geom_id: int) -> float:
-    """How far [m] the geom reaches below its body's origin, in the world's z, at qpos0."""
+def lowest_offset(m: mujoco.MjModel, geom_id: int, qpos=None) -> float:
+    """How far [m] the geom reaches below its body's origin, in the world's z, at ``qpos``
+    (default ``qpos0``): exact for primitives (their support in -z) and meshes (their
+    lowest vertex); the geom's bounding box for other kinds."""
     d = mujoco.MjData(m)
-    mujoco.mj_forward(m, d)
+    if qpos is not None:
+        d.qpos[:] = qpos
+    mujoco.mj_kinematics(m, d)
     body = int(m.geom_bodyid[geom_id])
+    return float(d.xpos[body][2] - _lowest_z(m, d, geom_id))
+
+
+def _lowest_z(m: mujoco.MjModel, d: mujoco.MjData, geom_id: int) -> float:
+    """The world z of the geom's lowest point, from ``d``'s kinematics."""
+    kind = mujoco.mjtGeom(int(m.geom_type[geom_id]))
+    size = m.geom_size[geom_id]
+    rotation = d.geom_xmat[geom_id].reshape(3, 3)
+    up = rotation[2]  # the world z of each geom axis
+    z = float(d.geom_xpos[geom_id][2])
+    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return z - size[0]
+    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return z - size[0] - size[1] * abs(up[2])
+    if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return z - size[1] * abs(up[2]) - size[0] * np.sqrt(max(0.0, 1.0 - up[2] ** 2))
+    if kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+        return z - float(np.linalg.norm(up * size))
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
+        return z - float(np.abs(up) @ size)
+    if kind == mujoco.mjtGeom.mjGEOM_MESH:
+        mesh = int(m.geom_dataid[geom_id])
+        start, count = int(m.mesh_vertadr[mesh]), int(m.mesh_vertnum[mesh])
+        return z + float(np.min(m.mesh_vert[start : start + count] @ up))
     half = m.geom_aabb[geom_id, 3:]  # the box around the geom, in its frame
-    centre = d.geom_xpos[geom_id] + d.geom_xmat[geom_id].reshape(3, 3) @ m.geom_aabb[geom_id, :3]
-    reach = np.abs(d.geom_xmat[geom_id].reshape(3, 3)) @ half  # half extents in the world
-    return float(d.xpos[body][2] - (centre[2] - reach[2]))
+    centre = d.geom_xpos[geom_id] + rotation @ m.geom_aabb[geom_id, :3]
+    return float(centre[2] - np.abs(up) @ half)
 
 
 def _keep_resting(spec, before: mujoco.MjModel, body, geom) -> None:
@@ -640,11 +667,11 @@ def _keep_resting(spec, before: mujoco.MjModel, body, geom) -> None:
     body_id = mujoco.mj_name2id(after, mujoco.mjtObj.mjOBJ_BODY, body.name)
     free = [j for j in range(after.njnt) if after.jnt_bodyid[j] == body_id]
     z = int(after.jnt_qposadr[free[0]]) + 2
-    for key in spec.keys:
+    for key in spec.keys:  # each keyframe at its own orientation of the object
         qpos = np.asarray(key.qpos, float)
         if qpos.size == after.nq:
             qpos = qpos.copy()
-            qpos[z] += rise
+            qpos[z] += lowest_offset(after, ids[1], qpos) - lowest_offset(before, ids[0], qpos)
             key.qpos = qpos
 
 

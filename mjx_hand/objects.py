@@ -269,7 +269,16 @@ def _batched_model(hand: Hand, key) -> BatchedModel:
 def start_qpos(hand: Hand, model: mujoco.MjModel) -> np.ndarray:
     """(nq,) where a rollout on variant ``model`` starts: the hand's start (``Hand.qpos0``,
     keyframe 0 if the model has one) with the object moved as the variant moves it (its
-    offset, and its height for its size: ``model.qpos0`` against the nominal model's)."""
+    offset, and its height for its size, so that its lowest point is where the nominal
+    object's is at that start)."""
     if not hand.mj_model.nkey:
         return model.qpos0.copy()
-    return hand.qpos0 + (model.qpos0 - hand.mj_model.qpos0)
+    qpos = hand.qpos0 + (model.qpos0 - hand.mj_model.qpos0)
+    o = hand.object_qpos_address
+    if o is not None:  # the variant's height came from qpos0's orientation: redo it at the key's
+        geom = object_geom(hand)
+        nominal = hand.qpos0
+        qpos[o + 2] = nominal[o + 2] + (
+            lowest_offset(model, geom, qpos) - lowest_offset(hand.mj_model, geom, nominal)
+        )
+    return qpos

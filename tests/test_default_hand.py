@@ -16,6 +16,7 @@ from conftest import x64_enabled
 import lspb_jax
 import mjx_hand
 from mjx_hand.control import smooth_fraction
+from mjx_hand.model import lowest_offset
 
 pytestmark = pytest.mark.timeout(1200)
 
@@ -139,6 +140,45 @@ def test_an_edited_object_still_rests_on_the_table(hand):
         assert abs(d.xpos[variant.object_body_id][2] - start) < 1e-3, (shape, size)
     with pytest.raises(ValueError, match=r"object_shape 'box' replaces the object's sphere: give"):
         mjx_hand.Hand.load(object_shape="box")
+
+
+_SHAPES = {
+    "sphere": 'type="sphere" size="0.03"',
+    "capsule": 'type="capsule" size="0.02 0.03"',
+    "cylinder": 'type="cylinder" size="0.025 0.035"',
+    "ellipsoid": 'type="ellipsoid" size="0.03 0.02 0.015"',
+    "box": 'type="box" size="0.03 0.02 0.025"',
+    "mesh": 'type="mesh" mesh="wedge"',
+}
+
+
+@pytest.mark.parametrize("shape", sorted(_SHAPES))
+def test_lowest_offset_is_how_far_a_turned_geom_reaches_down(shape):
+    """What keeps a resized object resting (object variants, ``object_size``), at random
+    orientations of the body and of the geom in it, against MuJoCo's own signed distance
+    from the geom to a floor plane. The bounding box it used reached up to 73% too far
+    down for a turned sphere, and too far for any turned curved geom."""
+    rng = np.random.default_rng(sorted(_SHAPES).index(shape))
+    for _ in range(4):
+        body, geom = (q / np.linalg.norm(q) for q in rng.normal(size=(2, 4)))
+        pos = rng.uniform(-0.02, 0.02, 3)
+        xml = f"""<mujoco><asset><mesh name="wedge" vertex="0 0 0 0.04 0 0 0 0.03 0 0 0 0.02 0.03 0.03 0.01"/></asset>
+          <worldbody><geom name="floor" type="plane" size="1 1 0.1"/>
+          <body pos="0.1 0 0.5" quat="{" ".join(map(str, body))}"><freejoint/>
+          <geom {_SHAPES[shape]} pos="{" ".join(map(str, pos))}" quat="{" ".join(map(str, geom))}"/>
+          </body></worldbody></mujoco>"""  # fmt: skip
+        m = mujoco.MjModel.from_xml_string(xml)
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        floor_to_geom = mujoco.mj_geomDistance(m, d, 0, 1, 10.0, None)
+        assert lowest_offset(m, 1) == pytest.approx(d.xpos[1][2] - floor_to_geom, abs=1e-12)
+        # At another configuration: the offset follows the body's orientation.
+        qpos = m.qpos0.copy()
+        qpos[3:7] = np.roll(body, 1)
+        d.qpos[:] = qpos
+        mujoco.mj_forward(m, d)
+        floor_to_geom = mujoco.mj_geomDistance(m, d, 0, 1, 10.0, None)
+        assert lowest_offset(m, 1, qpos) == pytest.approx(d.xpos[1][2] - floor_to_geom, abs=1e-12)
 
 
 def test_success_without_a_lift_needs_the_fingertips_on_the_object(hand):

@@ -17,18 +17,26 @@ import pytest
 
 import mjx_hand
 from mjx_hand.ik import fingertip_positions, to_world
+from mjx_hand.objects import object_models, start_qpos
 
 # One finger on a mocap palm; keyframe 0 turns the palm 90 deg about z and moves it.
 TURNED_PALM = os.path.join(os.path.dirname(__file__), "models", "turned_palm.xml")
 
 # The two-finger gripper (tests/models/two_finger_gripper.xml) around a 6 cm cube; ``palm``
 # makes the base a mocap body, ``key`` adds a keyframe, ``cube_pos`` / ``geom_pos`` place the
-# cube's body and its geom in the body. A free body: at qpos0 its centre is held at the
+# cube's body and its geom in the body, ``shape`` replaces the cube. A free body: at qpos0 its centre is held at the
 # fingertips' height, 3.5 cm above the floor by default, where the fingers reach its sides.
 GRIPPER_FILE = os.path.join(os.path.dirname(__file__), "models", "two_finger_gripper.xml")
 
 
-def gripper(cube_pos="0 0 0.035", geom_pos="0 0 0", palm="", key=""):
+def gripper(
+    cube_pos="0 0 0.035",
+    geom_pos="0 0 0",
+    palm="",
+    key="",
+    shape='type="box" size="0.03 0.03 0.03"',
+    **load,
+):
     text = open(GRIPPER_FILE).read()
     cube = text[
         text.index('<body name="cube"') : text.index("</body>", text.index('<body name="cube"'))
@@ -36,13 +44,13 @@ def gripper(cube_pos="0 0 0.035", geom_pos="0 0 0", palm="", key=""):
     text = text.replace(
         cube,
         f'<body name="cube" pos="{cube_pos}">\n      <freejoint name="cube_free"/>\n'
-        f'      <geom name="cube_geom" type="box" pos="{geom_pos}" size="0.03 0.03 0.03" '
+        f'      <geom name="cube_geom" {shape} pos="{geom_pos}" '
         'mass="0.05" contype="1" conaffinity="3" friction="1 0.01 0.001"/>\n    ',
     )
     text = text.replace(
         '<body name="base" pos="0 0 0.12">', f'<body name="base" pos="0 0 0.12" {palm}>'
     )
-    return mjx_hand.Hand.load(text.replace("</mujoco>", f"{key}\n</mujoco>"))
+    return mjx_hand.Hand.load(text.replace("</mujoco>", f"{key}\n</mujoco>"), **load)
 
 
 def keyframe_data(hand, q=None):
@@ -167,3 +175,47 @@ def test_default_task_presses_a_box_on_the_face_each_ray_meets():
         np.testing.assert_allclose(reach, face - press, atol=1e-9)
         oblique += abs(face - sizes[0]) > 1e-3
     assert oblique >= 1  # a ray that meets a face other than x's
+
+
+def test_object_variants_rest_at_the_keyframes_orientation_of_the_object():
+    """Keyframe 0 lays the object, a cylinder, on its side, away from the fingers. A
+    variant's start (:func:`~mjx_hand.objects.start_qpos`, where both backends start it)
+    keeps its lowest point on the floor at that orientation, with its offset, against
+    MuJoCo's signed distance from the cylinder to the floor. Before, its height for its
+    size came from qpos0's upright cylinder: 3 mm above the floor at x1.2, 3 mm inside it
+    at x0.8."""
+    c = float(np.sqrt(0.5))
+    key = f'<keyframe><key qpos="0 0 0 0 0.15 0 0.02 {c!r} {c!r} 0 0"/></keyframe>'
+    hand = gripper(cube_pos="0.15 0 0.035", key=key, shape='type="cylinder" size="0.02 0.035"')
+    m0 = hand.mj_model
+    floor, cube = (
+        mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_GEOM, n) for n in ("floor", "cube_geom")
+    )
+    variants = mjx_hand.Objects(
+        radius_scale=np.array([1.2, 0.8]), mass_scale=np.ones(2), friction=np.ones(2),
+        offset=np.array([[0.005, -0.003], [0.0, 0.004]]),
+    )  # fmt: skip
+    o = hand.object_qpos_address
+    for i, model in enumerate(object_models(hand, variants)):
+        qpos = start_qpos(hand, model)
+        d = mujoco.MjData(model)
+        d.qpos[:] = qpos
+        mujoco.mj_forward(model, d)
+        assert mujoco.mj_geomDistance(model, d, cube, floor, 1.0, None) == pytest.approx(
+            0.0, abs=1e-12
+        )
+        np.testing.assert_allclose(qpos[o : o + 2], [0.15, 0.0] + variants.offset[i], atol=1e-15)
+        np.testing.assert_allclose(qpos[o + 3 : o + 7], [c, c, 0.0, 0.0], atol=1e-15)
+        d.ctrl[:] = hand.ctrl0
+        # 0.2 s: it stays where it was laid down, but for soft contact's 0.2 mm.
+        mujoco.mj_step(model, d, nstep=100)
+        np.testing.assert_allclose(d.qpos[o : o + 3], qpos[o : o + 3], atol=5e-4)
+    # Hand.load's object_size keeps it resting at the keyframe's orientation too (before:
+    # 6 mm and 10 mm inside the floor, moved as the upright cylinder's half-height changed).
+    for size in ((0.026, 0.035), (0.015, 0.02)):
+        resized = gripper(key=key, shape='type="cylinder" size="0.02 0.035"', object_size=size)
+        m = resized.mj_model
+        d = mujoco.MjData(m)
+        d.qpos[:] = resized.qpos0
+        mujoco.mj_forward(m, d)
+        assert mujoco.mj_geomDistance(m, d, cube, floor, 1.0, None) == pytest.approx(0.0, abs=1e-12)
