@@ -119,7 +119,9 @@ def start(args) -> str:
         from mjx_hand.backend import resolve_backend
         from mjx_hand.cpu_rollout import threads
 
-        env["forward_backend"] = resolve_backend(args.backend)
+        # A --model hand MJX cannot simulate runs on C MuJoCo whatever the device.
+        hand = load_hand(args.model) if getattr(args, "model", None) else None
+        env["forward_backend"] = resolve_backend(args.backend, hand)
         where = (
             f"C MuJoCo, {threads()} threads"
             if env["forward_backend"] == "mujoco"

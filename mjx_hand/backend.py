@@ -21,14 +21,15 @@ def default_backend() -> str:
     return "mjx" if jax.default_backend() in ("gpu", "cuda", "rocm") else "mujoco"
 
 
-def resolve_backend(backend: str) -> str:
-    """``backend``, with ``"auto"`` replaced by :func:`default_backend`.
+def resolve_backend(backend: str, hand=None) -> str:
+    """``backend``, with ``"auto"`` replaced by :func:`default_backend`, or by ``"mujoco"``
+    for a ``hand`` MJX cannot simulate (``Hand.mjx_refusal``).
 
     Raises:
       ValueError: an unknown name.
     """
     if backend == "auto":
-        return default_backend()
+        return "mujoco" if hand is not None and hand.model is None else default_backend()
     if backend not in BACKENDS:
         raise ValueError(f"backend = {backend!r}; expected 'auto' or one of {list(BACKENDS)}")
     return backend

@@ -52,7 +52,7 @@ def fingertip_positions(hand: Hand, q: jax.Array, qpos: jax.Array | None = None)
     """(F, 3) world fingertip positions at actuated joint angles ``q (J,)`` (unbatched), the
     mocap bodies at the hand's start pose (keyframe 0's, as rollouts start)."""
     with jax.numpy_rank_promotion("allow"):  # MJX relies on implicit rank promotion
-        data = _start_kinematics(hand, hand.model, hand.full_qpos(q, qpos))
+        data = _start_kinematics(hand, hand.mjx_model(), hand.full_qpos(q, qpos))
         return data.site_xpos[hand.fingertip_site_ids]
 
 
@@ -109,7 +109,7 @@ def to_world(
     body = _frame_body(hand, frame)
     with jax.numpy_rank_promotion("allow"):  # MJX relies on implicit rank promotion
         position, rotation = _body_pose(hand, body)(
-            hand.model, jnp.asarray(hand.qpos0 if qpos is None else qpos)
+            hand.mjx_model(), jnp.asarray(hand.qpos0 if qpos is None else qpos)
         )
     rotated = jnp.einsum("ij,...fj->...fi", rotation, targets)
     return position.reshape((1,) * (rotated.ndim - 1) + (3,)) + rotated
@@ -117,7 +117,7 @@ def to_world(
 
 def _model_device(hand: Hand):
     """The device the hand's MJX model lives on (JAX's default if none is placed)."""
-    for leaf in jax.tree.leaves(hand.model):
+    for leaf in jax.tree.leaves(hand.mjx_model()):
         if isinstance(leaf, jax.Array) and not isinstance(leaf, jax.core.Tracer):
             return next(iter(leaf.devices()))
     return jax.devices()[0]
@@ -217,7 +217,7 @@ def solve_ik(
     device = _model_device(hand)
     with jax.numpy_rank_promotion("allow"):  # MJX relies on implicit rank promotion
         flat = solve(
-            hand.model,
+            hand.mjx_model(),
             *jax.device_put(
                 (
                     targets.reshape(-1, *targets.shape[-2:]),

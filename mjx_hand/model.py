@@ -59,8 +59,9 @@ class Hand:
 
     mj_model: mujoco.MjModel
     """The CPU model."""
-    model: mjx.Model
-    """The same model in MJX (a pytree: pass it to jitted functions)."""
+    model: mjx.Model | None
+    """The same model in MJX (a pytree: pass it to jitted functions); None where MJX cannot
+    simulate it (``mjx_refusal`` says why): then only C MuJoCo runs it (:meth:`mjx_model`)."""
     joint_names: tuple[str, ...]
     """(J,) actuated joints, in actuator order: the joints a plan drives."""
     actuator_ids: np.ndarray
@@ -98,6 +99,19 @@ class Hand:
     coupling_offsets: tuple[float, ...] = ()
     """The offset of each of ``coupled`` [rad or m] (zeros where empty): the equality's
     constant term and the joints' reference positions (``qpos0``)."""
+    mjx_refusal: str | None = None
+    """Why MJX cannot simulate the model (MJX's own message, such as a flex or a pair of
+    geom types it has no collision for), or None where it can."""
+
+    def mjx_model(self) -> mjx.Model:
+        """:attr:`model`, or a ValueError saying why MJX cannot simulate this hand."""
+        if self.model is None:
+            raise ValueError(
+                f"MJX cannot simulate this hand ({self.mjx_refusal}): run its forward "
+                "evaluations on C MuJoCo (backend='mujoco'); MJX rollouts, the MJX IK and "
+                "gradients (tune) need MJX"
+            )
+        return self.model
 
     @property
     def num_joints(self) -> int:
@@ -200,7 +214,9 @@ class Hand:
           ValueError: naming what is missing or ambiguous (no actuators, an
             actuator that drives a tendon or is not a position servo, no
             fingertips (with the candidates seen), several free bodies, a
-            missing mesh file...).
+            missing mesh file...). A model MJX cannot simulate (a flex, a pair of
+            geom types MJX has no collision for...) still loads, for C MuJoCo:
+            its ``model`` is None and ``mjx_refusal`` says why.
         """
         spec = read_spec(source)
         if any(x is not None for x in (object_shape, object_size, object_mass, object_friction)):
@@ -361,7 +377,10 @@ class Hand:
         mocap_id = int(m.body_mocapid[palm]) if m.body_mocapid[palm] >= 0 else None
 
         couplings = _couplings(m, joints)
-        device_model = put_model(m, spec)
+        try:
+            device_model, refusal = put_model(m, spec), None
+        except NotImplementedError as error:  # C MuJoCo still runs it
+            device_model, refusal = None, str(error) or type(error).__name__
         return cls(
             mj_model=m,
             model=device_model,
@@ -381,6 +400,7 @@ class Hand:
             coupling_offsets=tuple(c[3] for c in couplings),
             tendon=tendon,
             spec=spec,
+            mjx_refusal=refusal,
         )
 
 

@@ -253,7 +253,7 @@ class Objective:
     @property
     def forward_backend(self) -> str:
         """The backend forward calls run on (``"auto"`` resolved)."""
-        return resolve_backend(self.backend)
+        return resolve_backend(self.backend, self.hand)
 
     @property
     def lift_start(self) -> float:
@@ -516,7 +516,7 @@ class Objective:
         if self.forward_backend == "mujoco":
             return int(8 * self.num_steps * cpu_values_per_step(self.hand) * self.num_variants)
         with jax.numpy_rank_promotion("allow"):
-            data = jax.eval_shape(mjx.make_data, self.hand.model)
+            data = jax.eval_shape(mjx.make_data, self.hand.mjx_model())
         state = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(data))
         frames = self.num_steps // int(round(self.ctrl_dt / self.hand.timestep)) // self.stride
         J, F = self.hand.num_joints, self.hand.num_fingertips

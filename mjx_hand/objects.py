@@ -246,7 +246,7 @@ def model_axes(model: mjx.Model, batched: tuple[int, ...]):
 @functools.lru_cache(maxsize=8)
 def _batched_model(hand: Hand, key) -> BatchedModel:
     spec = hand.spec
-    if hand.model.nsensor != hand.mj_model.nsensor:  # the hand's MJX model left them out
+    if hand.mjx_model().nsensor != hand.mj_model.nsensor:  # the hand's MJX model left them out
         spec = without_sensors(spec)
     models = object_models(hand, Objects.from_key(key), spec=spec)
     # Concrete arrays even when first called under a trace (the cache outlives it).

@@ -152,7 +152,7 @@ def rollout(
     batch = plan.batch_shape
     flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[len(batch) :]), plan)
     if objects is None:
-        model, batched = hand.model, None
+        model, batched = hand.mjx_model(), None
         base = jnp.asarray(hand.qpos0 if qpos is None else qpos)
     else:
         count = int(np.prod(batch, dtype=int))

@@ -164,11 +164,12 @@ def _fingertip_width(m: mujoco.MjModel, hand: Hand, index: int) -> float:
         return 0.0
     nearest = min(geoms, key=lambda g: np.linalg.norm(m.geom_pos[g] - m.site_pos[site]))
     size = m.geom_size[nearest]
-    if m.geom_type[nearest] == int(mujoco.mjtGeom.mjGEOM_BOX):
+    kind = int(m.geom_type[nearest])
+    if kind in (int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_ELLIPSOID)):
         return 2.0 * float(np.min(size))
-    if m.geom_type[nearest] == int(mujoco.mjtGeom.mjGEOM_MESH):
-        return float(m.geom_rbound[nearest])
-    return 2.0 * float(size[0])
+    if kind == int(mujoco.mjtGeom.mjGEOM_MESH):  # its thinnest extent (in its own frame)
+        return 2.0 * float(np.min(m.geom_aabb[nearest, 3:]))
+    return 2.0 * float(size[0])  # a sphere's, capsule's or cylinder's radius
 
 
 def _spread(direction: np.ndarray, min_angle: np.ndarray, iterations: int = 200) -> np.ndarray:

@@ -171,6 +171,9 @@ def tune(
             "derivatives through the rollout): use an Objective with backend='mjx' or 'auto' "
             "(tune always differentiates the MJX rollout, Objective.evaluate)"
         )
+    hand = getattr(objective, "hand", None)
+    if hand is not None:
+        hand.mjx_model()  # a ValueError saying why, where MJX cannot simulate the hand
     durations = np.asarray(durations, np.float32)
     accels = np.asarray(accels, np.float32)
     if durations.ndim != 2:

@@ -21,6 +21,13 @@ cpu_rollout_module = importlib.import_module("mjx_hand.cpu_rollout")  # the func
 
 GRIPPER = os.path.join(os.path.dirname(__file__), "models", "two_finger_gripper.xml")
 PRESSER = os.path.join(os.path.dirname(__file__), "models", "two_pad_presser.xml")
+THREE_FINGERS = os.path.join(os.path.dirname(__file__), "models", "three_finger_gripper.xml")
+# A pad 14 mm square at its base, tapering to a point 42 mm down.
+PAD_MESH = (
+    '<asset><mesh name="pad" vertex="-0.007 -0.007 0 0.007 -0.007 0 -0.007 0.007 0 '
+    "0.007 0.007 0 -0.005 -0.005 -0.035 0.005 -0.005 -0.035 -0.005 0.005 -0.035 "
+    '0.005 0.005 -0.035 0 0 -0.042"/></asset>'
+)
 CTRL_DT, HORIZON, STRIDE = 0.01, 0.6, 5
 
 pytestmark = pytest.mark.timeout(900)
@@ -650,6 +657,62 @@ def test_a_hand_with_sensors_mjx_refuses_loads():
     expected = mjx_hand.cpu_rollout(plain, closing_plans(), **options)
     for field in mjx_hand.Rollout._fields:
         np.testing.assert_array_equal(getattr(out, field), getattr(expected, field), field)
+
+
+def test_a_hand_mjx_cannot_simulate_loads_for_c_mujoco(monkeypatch):
+    """The gripper with a flex beside it (MJX has none): it loaded for neither backend
+    (MJX's NotImplementedError from put_model). Now it loads with no MJX model and the
+    reason; C MuJoCo records what the step-by-step replay does, ``"auto"`` picks C MuJoCo
+    even where a GPU would pick MJX, and what needs MJX says why it cannot run."""
+    from mjx_hand.backend import resolve_backend
+
+    strand = (  # a flex of two bodies beside the gripper, touching nothing
+        '<body name="s1" pos="0.1 0 0.01"/><body name="s2" pos="0.12 0 0.01"/></worldbody>\n'
+        '  <deformable><flex name="strand" dim="1" body="s1 s2" vertex="0 0 0 0 0 0" '
+        'element="0 1" radius="0.002"/></deformable>'
+    )
+    text = open(GRIPPER).read().replace("</worldbody>", strand)
+    hand = mjx_hand.Hand.load(text)
+    assert hand.mj_model.nflex == 1 and hand.model is None
+    assert "Flex" in hand.mjx_refusal
+    task = mjx_hand.default_task(hand)
+    plans = lspb_jax.plan_numpy(task.points[None], task.durations[None], task.accels[None])
+    options = dict(ctrl_dt=CTRL_DT, horizon=float(plans.duration[0]) + 0.2, stride=STRIDE)
+    out = mjx_hand.cpu_rollout(hand, plans, **options)
+    expected = replay(hand, plans, options)
+    assert np.all(expected["contact"][:, -1] > 0.1)  # it grasps
+    np.testing.assert_allclose(out.fingertips, expected["fingertips"], atol=1e-12)
+    np.testing.assert_allclose(out.contact_force, expected["contact"], rtol=1e-9, atol=1e-12)
+    monkeypatch.setattr(mjx_hand.backend, "default_backend", lambda: "mjx")  # as with a GPU
+    assert resolve_backend("auto") == "mjx" and resolve_backend("auto", hand) == "mujoco"
+    objective = mjx_hand.Objective.create(hand, task)
+    assert objective.forward_backend == "mujoco"
+    assert np.isfinite(objective(task.durations[None], task.accels[None]).cost.total).all()
+    refusal = r"MJX cannot simulate this hand \(Flex"
+    with pytest.raises(ValueError, match=refusal):
+        mjx_hand.rollout(hand, jax.tree.map(jnp.asarray, plans), **options)
+    with pytest.raises(ValueError, match=refusal):
+        mjx_hand.solve_ik(hand, task.targets, backend="mjx")
+    with pytest.raises(ValueError, match=refusal):
+        mjx_hand.tune(objective.with_backend("mjx"), task.durations[None], task.accels[None])
+
+
+def test_default_task_spreads_mesh_fingertips_by_their_width():
+    """Two fingertips side by side, with 14 mm capsule pads or mesh pads 14 mm wide and
+    42 mm long: the same targets (a mesh pad's width was its bounding radius, 27 mm here,
+    which moved the side-by-side fingers' targets 8 mm, around the cube's corner)."""
+    text = open(THREE_FINGERS).read()
+    mesh = text.replace("<worldbody>", PAD_MESH + "\n  <worldbody>")
+    for pad in ("la_pad", "lb_pad", "right_pad"):
+        mesh = mesh.replace(
+            f'<geom name="{pad}" type="capsule" fromto="0 0 0 0 0 -0.035" size="0.007"',
+            f'<geom name="{pad}" type="mesh" mesh="pad"',
+        )
+    assert mesh.count('mesh="pad"') == 3
+    capsule = mjx_hand.default_task(mjx_hand.Hand.load(text))
+    meshed = mjx_hand.default_task(mjx_hand.Hand.load(mesh))
+    assert capsule.targets[0, 1] - capsule.targets[1, 1] > 0.014  # spread by at least a pad
+    np.testing.assert_allclose(meshed.targets, capsule.targets, atol=1e-12)
 
 
 def test_object_variants_the_model_would_ignore_are_refused():
