@@ -478,6 +478,7 @@ def _recorder(hand: Hand, slots: int) -> _Recorder:
             "the 'mujoco' backend adds recording sensors to the hand's MjSpec, and this hand "
             "has none (made by Hand.from_model without spec=): load it with Hand.load(...)"
         )
+    _check_fingertip_flexes(hand)
     spec = hand.spec.copy()
     m0 = hand.mj_model
     name = functools.partial(_sensor_target_name, spec)
@@ -527,6 +528,35 @@ def _recorder(hand: Hand, slots: int) -> _Recorder:
         )
     contact_tips = tuple(f for f, _, _ in pairs)
     return _Recorder(m, spec, fingertips, palm, actuator_force, contacts, contact_tips)
+
+
+def _check_fingertip_flexes(hand: Hand) -> None:
+    """A ValueError for a flex on a fingertip's rigid part (a vertex on a body welded to the
+    fingertip's) that can touch the object: a flex's contacts have no geom, and the contact
+    sensors that record a fingertip's force read bodies' geoms only, so they would be
+    left out."""
+    m = hand.mj_model
+    if not m.nflex or hand.object_body_id is None:
+        return
+    weld = m.body_weldid
+    object_geoms = np.flatnonzero(weld[m.geom_bodyid] == weld[hand.object_body_id])
+    for f in range(m.nflex):
+        first = int(m.flex_vertadr[f])
+        bodies = {int(weld[b]) for b in m.flex_vertbodyid[first : first + m.flex_vertnum[f]]}
+        tips = [i for i, b in enumerate(hand.fingertip_body_ids) if int(weld[b]) in bodies]
+        touches = any(
+            (m.flex_contype[f] & m.geom_conaffinity[g])
+            or (m.geom_contype[g] & m.flex_conaffinity[f])
+            for g in object_geoms
+        )
+        if tips and touches:
+            flex = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_FLEX, f) or f"#{f}"
+            raise ValueError(
+                f"flex {flex!r} is on fingertip {hand.fingertip_names[tips[0]]!r} and can touch "
+                "the object: C MuJoCo's recording reads the contacts of the fingertip's geoms "
+                "only, so a fingertip force would leave the flex's out; give the flex "
+                '<contact contype="0" conaffinity="0"/>, or grasp with geoms'
+            )
 
 
 def _contact_pairs(m: mujoco.MjModel, hand: Hand) -> list[tuple[int, int, int]]:

@@ -695,6 +695,28 @@ def test_a_hand_mjx_cannot_simulate_loads_for_c_mujoco(monkeypatch):
         mjx_hand.solve_ik(hand, task.targets, backend="mjx")
     with pytest.raises(ValueError, match=refusal):
         mjx_hand.tune(objective.with_backend("mjx"), task.durations[None], task.accels[None])
+    # A flex on a fingertip that touches the object is refused on C MuJoCo: its contacts
+    # have no geom, which the recording's contact sensors match on (in a replay of this
+    # grasp, all of the left fingertip's 4 N on the cube went through the flex, unrecorded).
+    skin = (
+        '<body name="skin1" pos="0.006 0 -0.03"/><body name="skin2" pos="0.006 0 -0.036"/>'
+        '</body>\n      </body>\n      <body name="right"'
+    )
+    on_tip = text.replace('</body>\n      </body>\n      <body name="right"', skin, 1).replace(
+        'body="s1 s2" vertex="0 0 0 0 0 0" element="0 1"',
+        'body="left_outer skin1 skin2" vertex="0 0 0 0 0 0 0 0 0" element="0 1 1 2"',
+    )
+    assert on_tip.count("skin1") == 2
+    with pytest.raises(ValueError, match="flex 'strand' is on fingertip 'lf_fingertip'"):
+        mjx_hand.cpu_rollout(mjx_hand.Hand.load(on_tip), plans, **options)
+    inert = on_tip.replace(
+        'radius="0.002"/>', 'radius="0.002"><contact contype="0" conaffinity="0"/></flex>'
+    )
+    inert_hand = mjx_hand.Hand.load(inert)  # the flex touches nothing: recorded as replayed
+    np.testing.assert_allclose(
+        mjx_hand.cpu_rollout(inert_hand, plans, **options).contact_force,
+        replay(inert_hand, plans, options)["contact"], rtol=1e-9, atol=1e-12,
+    )  # fmt: skip
 
 
 def test_default_task_spreads_mesh_fingertips_by_their_width():
