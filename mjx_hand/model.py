@@ -271,7 +271,9 @@ class Hand:
                 if actuated_joints is None:
                     raise ValueError(
                         f"actuator {name(mujoco.mjtObj.mjOBJ_ACTUATOR, a)!r} does not drive a joint "
-                        "directly (tendon or other transmission); pass actuated_joints=(...)"
+                        "directly (tendon or other transmission), and a plan drives joints "
+                        "through joint actuators only: pass actuated_joints=(...) naming the "
+                        "joints that have one (the others' actuators hold keyframe 0's ctrl)"
                     )
                 continue
             j = int(m.actuator_trnid[a, 0])
@@ -288,7 +290,10 @@ class Hand:
             joints = _lookup(m, mujoco.mjtObj.mjOBJ_JOINT, actuated_joints, "actuated joint")
             for joint, j in zip(actuated_joints, joints, strict=True):
                 if j not in joint_of_actuator:
-                    raise ValueError(f"actuated joint {joint!r} has no actuator driving it")
+                    raise ValueError(
+                        f"actuated joint {joint!r} has no position actuator on the joint itself "
+                        "(an actuator on a tendon or other transmission cannot follow a joint plan)"
+                    )
         for j in joints:
             if m.jnt_type[j] not in (
                 int(mujoco.mjtJoint.mjJNT_HINGE),

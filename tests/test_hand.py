@@ -80,6 +80,21 @@ def test_loader_errors_name_what_is_missing(tmp_path):
         mjx_hand.Hand.load(str(tmp_path / "missing.xml"))
     with pytest.raises(ValueError, match=r"object_shape 'cone' must be one of"):
         mjx_hand.Hand.load(GRIPPER, object_shape="cone")
+    # A servo on a tendon: name the joints that have joint actuators (the message named
+    # no choice that works, and naming lf_swing said it had no actuator at all).
+    on_tendon = text.replace(
+        '<position name="m_lf_swing" joint="lf_swing"', '<position name="m_lf_swing" tendon="t_lf"'
+    ).replace(
+        "<actuator>",
+        '<tendon><fixed name="t_lf"><joint joint="lf_swing" coef="1"/></fixed></tendon>\n'
+        "  <actuator>",
+    )
+    with pytest.raises(ValueError, match=r"'m_lf_swing' does not drive a joint .* naming the"):
+        mjx_hand.Hand.load(on_tendon)
+    with pytest.raises(ValueError, match=r"'lf_swing' has no position actuator on the joint"):
+        mjx_hand.Hand.load(on_tendon, actuated_joints=("lf_swing", "lf_bend"))
+    others = mjx_hand.Hand.load(on_tendon, actuated_joints=("lf_bend", "rf_swing", "rf_bend"))
+    assert others.joint_names == ("lf_bend", "rf_swing", "rf_bend")
 
 
 def test_object_parameters(gripper):
@@ -659,6 +674,7 @@ def test_a_hand_with_sensors_mjx_refuses_loads():
         np.testing.assert_array_equal(getattr(out, field), getattr(expected, field), field)
 
 
+@pytest.mark.filterwarnings("ignore:flex 'strand' is not rigid:UserWarning")
 def test_a_hand_mjx_cannot_simulate_loads_for_c_mujoco(monkeypatch):
     """The gripper with a flex beside it (MJX has none): it loaded for neither backend
     (MJX's NotImplementedError from put_model). Now it loads with no MJX model and the
@@ -735,6 +751,44 @@ def test_default_task_spreads_mesh_fingertips_by_their_width():
     meshed = mjx_hand.default_task(mjx_hand.Hand.load(mesh))
     assert capsule.targets[0, 1] - capsule.targets[1, 1] > 0.014  # spread by at least a pad
     np.testing.assert_allclose(meshed.targets, capsule.targets, atol=1e-12)
+
+
+def test_effort_of_clamped_saturated_and_unplanned_actuators():
+    """The effort (the squared actuator forces, summed) at every recorded frame against the
+    replay's MuJoCo ``actuator_force``: servos whose ctrl MuJoCo clamps (a ctrlrange below
+    the plan's reach) or whose force saturates (forcerange), and actuators the plan does
+    not drive on a dial beside the gripper, holding keyframe 0's ctrl: a motor and a
+    filtered position servo."""
+    text = open(GRIPPER).read()
+    text = text.replace('name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 1.2"',
+                        'name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 0.3"')  # fmt: skip
+    text = text.replace('name="m_rf_swing" joint="rf_swing" ctrlrange="-0.8 0.8"',
+                        'name="m_rf_swing" joint="rf_swing" ctrlrange="-0.8 0.8" forcerange="-0.05 0.05"')  # fmt: skip
+    dial = (
+        '<body name="dial" pos="0.2 0 0.05"><joint name="dial" axis="0 0 1" damping="0.01"/>'
+        '<geom type="cylinder" size="0.01 0.005" mass="0.01"/></body>\n  </worldbody>'
+    )
+    text = text.replace("</worldbody>", dial).replace(
+        "</actuator>",
+        '<position name="dial_servo" joint="dial" kp="1" timeconst="0.05"/>'
+        '<motor name="dial_push" joint="dial"/></actuator>\n'
+        '  <keyframe><key qpos="0 0 0 0 0 0 0.02 1 0 0 0 0" ctrl="0 0 0 0 0.5 0.02"/></keyframe>',
+    )
+    hand = mjx_hand.Hand.load(text, actuated_joints=("lf_swing", "lf_bend", "rf_swing", "rf_bend"))
+    plans = closing_plans()
+    options = dict(ctrl_dt=CTRL_DT, horizon=HORIZON, stride=STRIDE)
+    out = mjx_hand.cpu_rollout(hand, plans, **options)
+    expected = replay(hand, plans, options)
+    np.testing.assert_allclose(out.effort, expected["effort"], rtol=1e-13, atol=0)
+    m, d = hand.mj_model, mujoco.MjData(hand.mj_model)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    d.ctrl[:] = m.key_ctrl[0]
+    d.ctrl[hand.actuator_ids] = plans.points[0, -1]  # closed: clamped, saturated
+    mujoco.mj_forward(m, d)
+    assert d.actuator_force[1] == pytest.approx(4.0 * (0.3 - 0.0))  # kp 4 to ctrlrange's 0.3
+    assert abs(d.actuator_force[2]) == pytest.approx(0.05)  # at its forcerange
+    mujoco.mj_step(m, d, nstep=20)
+    assert abs(d.actuator_force[4]) > 1e-3 and d.actuator_force[5] == pytest.approx(0.02)
 
 
 def test_object_variants_the_model_would_ignore_are_refused():
