@@ -117,6 +117,7 @@ def cpu_rollout(
         (made by ``Hand.from_model`` without ``spec=``).
     """
     control.check_plan(hand, plan.num_joints, planned_lift)
+    control.check_points(hand, plan.points)
     if objects is not None and qpos is not None:
         raise ValueError("pass qpos or objects, not both (each variant has its own qpos0)")
     durations = np.asarray(plan.duration)

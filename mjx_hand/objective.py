@@ -50,7 +50,7 @@ from lspb_jax import _validate
 from lspb_jax._numerics import namespace
 from mjx_hand import _checks
 from mjx_hand.backend import resolve_backend
-from mjx_hand.control import make_config, tick_times
+from mjx_hand.control import check_points, make_config, tick_times
 from mjx_hand.cost import (
     DEFAULT_WEIGHTS,
     OPTIONS,
@@ -205,6 +205,7 @@ class Objective:
             raise ValueError(
                 f"targets has shape {targets.shape}; expected ({hand.num_fingertips}, 3), one per fingertip"
             )
+        check_points(hand, points, "points")
         weights = dict(weights or {})
         unknown = sorted(set(weights) - set(TERMS))
         if unknown:
@@ -329,6 +330,8 @@ class Objective:
         for name, value in (("durations", durations), ("accels", accels), ("points", points)):
             if value is not None:
                 _validate.check_finite(name, value)
+        if points is not None:
+            check_points(self.hand, points, "points")
         _validate.check_positive("durations", durations, "a segment duration")
         _validate.check_positive("accels", accels, "an acceleration magnitude")
         return batch

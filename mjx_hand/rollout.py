@@ -133,6 +133,8 @@ def rollout(
                 f"got {contact_softening!r}"
             )
     traced = isinstance(plan.duration, jax.core.Tracer)
+    if not isinstance(plan.points, jax.core.Tracer):
+        control.check_points(hand, plan.points)
     config = control.make_config(
         hand,
         None if traced else float(np.max(np.asarray(plan.duration))),

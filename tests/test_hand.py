@@ -753,15 +753,12 @@ def test_default_task_spreads_mesh_fingertips_by_their_width():
     np.testing.assert_allclose(meshed.targets, capsule.targets, atol=1e-12)
 
 
-def test_effort_of_clamped_saturated_and_unplanned_actuators():
+def test_effort_of_saturated_and_unplanned_actuators():
     """The effort (the squared actuator forces, summed) at every recorded frame against the
-    replay's MuJoCo ``actuator_force``: servos whose ctrl MuJoCo clamps (a ctrlrange below
-    the plan's reach) or whose force saturates (forcerange), and actuators the plan does
-    not drive on a dial beside the gripper, holding keyframe 0's ctrl: a motor and a
-    filtered position servo."""
+    replay's MuJoCo ``actuator_force``: a servo whose force saturates (forcerange), and
+    actuators the plan does not drive on a dial beside the gripper, holding keyframe 0's
+    ctrl: a motor and a filtered position servo. (A plan past a ctrlrange is refused.)"""
     text = open(GRIPPER).read()
-    text = text.replace('name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 1.2"',
-                        'name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 0.3"')  # fmt: skip
     text = text.replace('name="m_rf_swing" joint="rf_swing" ctrlrange="-0.8 0.8"',
                         'name="m_rf_swing" joint="rf_swing" ctrlrange="-0.8 0.8" forcerange="-0.05 0.05"')  # fmt: skip
     dial = (
@@ -783,12 +780,44 @@ def test_effort_of_clamped_saturated_and_unplanned_actuators():
     m, d = hand.mj_model, mujoco.MjData(hand.mj_model)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     d.ctrl[:] = m.key_ctrl[0]
-    d.ctrl[hand.actuator_ids] = plans.points[0, -1]  # closed: clamped, saturated
+    d.ctrl[hand.actuator_ids] = plans.points[0, -1]  # closed: rf_swing saturated
     mujoco.mj_forward(m, d)
-    assert d.actuator_force[1] == pytest.approx(4.0 * (0.3 - 0.0))  # kp 4 to ctrlrange's 0.3
     assert abs(d.actuator_force[2]) == pytest.approx(0.05)  # at its forcerange
     mujoco.mj_step(m, d, nstep=20)
     assert abs(d.actuator_force[4]) > 1e-3 and d.actuator_force[5] == pytest.approx(0.02)
+
+
+def test_a_plan_outside_a_joints_range_is_refused_by_name():
+    """A via point past a servo's ctrlrange (or a joint's limits): MuJoCo clamps the command,
+    and the joint silently stopped short of it. Named on both backends
+    and by the objective; under a trace it is not checked (nothing concrete to name)."""
+    text = (
+        open(GRIPPER)
+        .read()
+        .replace(
+            'name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 1.2"',
+            'name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 0.3"',
+        )
+    )
+    hand = mjx_hand.Hand.load(text)
+    np.testing.assert_allclose(hand.joint_ranges[1], [-0.2, 0.3])
+    plans = closing_plans()  # element 0 closes lf_bend to 0.5, element 1 to 0.25
+    options = dict(ctrl_dt=CTRL_DT, horizon=0.3, stride=STRIDE)
+    message = r"plan.points\[0, 1, 1\] = 0.5 is outside the range \[-0.2, 0.3\] of joint 'lf_bend'"
+    with pytest.raises(ValueError, match=message):
+        mjx_hand.cpu_rollout(hand, plans, **options)
+    with pytest.raises(ValueError, match=message):
+        mjx_hand.rollout(hand, plans, **options)
+    inside = jax.tree.map(lambda x: x[1:], plans)
+    assert mjx_hand.cpu_rollout(hand, inside, **options).q.shape[0] == 1
+    task = mjx_hand.default_task(hand)
+    points = np.asarray(task.points).copy()
+    points[-1, 1] = 0.5
+    with pytest.raises(ValueError, match=r"points\[2, 1\] = 0.5 is outside the range"):
+        mjx_hand.Objective.create(hand, task, points=points)
+    objective = mjx_hand.Objective.create(hand, task)
+    with pytest.raises(ValueError, match=r"points\[0, 2, 1\] = 0.5 is outside the range"):
+        objective(task.durations[None], task.accels[None], points[None])
 
 
 def test_object_variants_the_model_would_ignore_are_refused():
