@@ -34,9 +34,11 @@ fingertips.
 
 from __future__ import annotations
 
+import atexit
 import concurrent.futures
 import functools
 import os
+import threading
 from typing import NamedTuple
 
 import mujoco
@@ -69,6 +71,38 @@ class _Recorder(NamedTuple):
     contact_tips: tuple
     """The fingertip each contact sensor counts for (one per pair of a fingertip's and the
     object's rigid parts' bodies: :func:`_contact_pairs`)."""
+
+
+class _Pool(NamedTuple):
+    """A persistent ``mujoco.rollout`` thread pool with an ``MjData`` per thread (for a
+    recording model: its variants share its sizes), used under ``lock``: threads started
+    and data allocated once, not at every call."""
+
+    rollout: mujoco.rollout.Rollout
+    datas: list
+    lock: threading.Lock
+
+
+_POOLS: dict = {}  # (id(model), threads) -> (model, _Pool); closed at exit
+_POOLS_LOCK = threading.Lock()
+
+
+def _pool(m: mujoco.MjModel, num_threads: int) -> _Pool:
+    with _POOLS_LOCK:
+        key = (id(m), num_threads)
+        if key not in _POOLS:
+            pool = mujoco.rollout.Rollout(nthread=num_threads)
+            datas = [mujoco.MjData(m) for _ in range(num_threads)]
+            _POOLS[key] = (m, _Pool(pool, datas, threading.Lock()))  # m: its id stays its
+        return _POOLS[key][1]
+
+
+@atexit.register
+def _close_pools() -> None:
+    with _POOLS_LOCK:
+        for _, pool in _POOLS.values():
+            pool.rollout.close()
+        _POOLS.clear()
 
 
 def threads() -> int:
@@ -173,26 +207,24 @@ def _simulate(hand, flat, config, qpos, reference, objects, slots, num_threads, 
         values = cpu_values_per_step(hand, slots)
         chunk_size = max(num_threads, int(2**27 // (8 * nstep * values)))
     records = _Records.empty(hand, config, count)
-    datas = [mujoco.MjData(m) for _ in range(num_threads)]
+    pool = _pool(m, num_threads)
     chunks = [(begin, min(begin + chunk_size, count)) for begin in range(0, count, chunk_size)]
 
     def physics(begin, end):
         steps = np.repeat(controls[begin:end], config.substeps, axis=1)
-        return pool.rollout(
-            models[begin:end],
-            datas,
-            initial[begin:end],
-            steps,
-            control_spec=spec,
-            initial_warmstart=np.zeros((end - begin, m.nv)),
-        )
+        with pool.lock:
+            return pool.rollout.rollout(
+                models[begin:end],
+                pool.datas,
+                initial[begin:end],
+                steps,
+                control_spec=spec,
+                initial_warmstart=np.zeros((end - begin, m.nv)),
+            )
 
     # mujoco.rollout releases the GIL: the next chunk's physics runs on the pool while
     # this thread records the last one, so the threads do not wait for the recording.
-    with (
-        mujoco.rollout.Rollout(nthread=num_threads) as pool,
-        concurrent.futures.ThreadPoolExecutor(max_workers=1) as runner,
-    ):
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as runner:
         pending = runner.submit(physics, *chunks[0]) if chunks else None
         for k, (begin, end) in enumerate(chunks):
             state, sensors = pending.result()

@@ -820,6 +820,22 @@ def test_a_plan_outside_a_joints_range_is_refused_by_name():
         objective(task.durations[None], task.accels[None], points[None])
 
 
+def test_c_mujoco_calls_from_several_threads_share_its_pool_safely():
+    """The C MuJoCo backend keeps one thread pool and its MjData per recording model across
+    calls: calls from four Python threads at once record what one call alone does."""
+    import concurrent.futures
+
+    hand = mjx_hand.Hand.load(GRIPPER)
+    plans = closing_plans()
+    options = dict(ctrl_dt=CTRL_DT, horizon=0.3, stride=STRIDE)
+    alone = mjx_hand.cpu_rollout(hand, plans, **options)
+    with concurrent.futures.ThreadPoolExecutor(4) as workers:
+        outs = list(workers.map(lambda _: mjx_hand.cpu_rollout(hand, plans, **options), range(8)))
+    for out in outs:
+        for field in mjx_hand.Rollout._fields:
+            np.testing.assert_array_equal(getattr(out, field), getattr(alone, field), field)
+
+
 def test_object_variants_the_model_would_ignore_are_refused():
     """Randomized objects where the edit would not take: a mesh object's size (the geom's
     size does not scale a mesh; the body was still moved, floating it 3.6 mm at x1.18), and
