@@ -209,6 +209,7 @@ def _setup(model, lift, durations, hold, backend, differentiable):
     return hand, task, objective
 
 
+@functools.lru_cache(maxsize=4)
 def load_hand(model: str | None):
     """The hand of ``--model``: as given where it has a free object, else a bare hand (as
     its authors ship it) placed in :func:`mjx_hand.scene`'s default scene: a table, a

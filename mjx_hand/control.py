@@ -172,18 +172,22 @@ def check_plan(hand: Hand, num_joints: int, planned_lift: bool) -> None:
 
 
 def check_points(hand: Hand, points, name: str = "plan.points") -> None:
-    """A ValueError naming the first via point (``points (..., n, J [+ 1])``, concrete) outside
-    its joint's ``Hand.joint_ranges``: its servo could not be sent there (MuJoCo clamps ctrl
-    to a limited ``ctrlrange``), and a joint limit stops the joint short of it."""
-    q = np.asarray(points)[..., : hand.num_joints]
+    """A ValueError naming the first via point after the start (``points (..., n, J [+ 1])``,
+    concrete) outside its joint's ``Hand.joint_ranges``: its servo could not be sent there
+    (MuJoCo clamps ctrl to a limited ``ctrlrange``), and a joint limit stops the joint short
+    of it. The start (point 0) is where the hand is, not a command: a model's own start
+    (``qpos0``) may lie outside a ctrlrange."""
+    q = np.asarray(points)[..., 1:, : hand.num_joints]
     lower, upper = hand.joint_ranges[:, 0], hand.joint_ranges[:, 1]
     slack = 1e-6 * np.maximum(1.0, np.abs(hand.joint_ranges))  # float32 rounding of a bound
     outside = (q < lower - slack[:, 0]) | (q > upper + slack[:, 1])
     if np.any(outside):
-        index = tuple(int(i) for i in np.argwhere(outside)[0])
+        at = np.argwhere(outside)[0]
+        index = tuple(int(i) for i in at)
         j = index[-1]
+        named = (*index[:-2], index[-2] + 1, j)  # counting the start
         raise ValueError(
-            f"{name}[{', '.join(map(str, index))}] = {float(q[index]):.6g} is outside the range "
+            f"{name}[{', '.join(map(str, named))}] = {float(q[index]):.6g} is outside the range "
             f"[{lower[j]:.6g}, {upper[j]:.6g}] of joint {hand.joint_names[j]!r} (its limits, "
             "narrowed to its servo's ctrlrange, to which MuJoCo would clamp the command)"
         )

@@ -35,6 +35,7 @@ fingertips.
 from __future__ import annotations
 
 import atexit
+import collections
 import concurrent.futures
 import functools
 import os
@@ -74,35 +75,51 @@ class _Recorder(NamedTuple):
 
 
 class _Pool(NamedTuple):
-    """A persistent ``mujoco.rollout`` thread pool with an ``MjData`` per thread (for a
-    recording model: its variants share its sizes), used under ``lock``: threads started
-    and data allocated once, not at every call."""
+    """A persistent ``mujoco.rollout`` thread pool, used under ``lock``: its threads start
+    once, not at every call (the pool does not depend on the model)."""
 
     rollout: mujoco.rollout.Rollout
-    datas: list
     lock: threading.Lock
 
 
-_POOLS: dict = {}  # (id(model), threads) -> (model, _Pool); closed at exit
-_POOLS_LOCK = threading.Lock()
+_POOLS: dict = {}  # threads -> _Pool; closed at exit
+_DATAS: collections.OrderedDict = collections.OrderedDict()  # (signature, threads) -> [MjData]
+_KEPT_DATAS = 2  # sets of MjData kept between calls (the latest models' sizes)
+_POOLS_LOCK, _DATAS_LOCK = threading.Lock(), threading.Lock()
 
 
-def _pool(m: mujoco.MjModel, num_threads: int) -> _Pool:
+def _pool(num_threads: int) -> _Pool:
     with _POOLS_LOCK:
-        key = (id(m), num_threads)
-        if key not in _POOLS:
-            pool = mujoco.rollout.Rollout(nthread=num_threads)
-            datas = [mujoco.MjData(m) for _ in range(num_threads)]
-            _POOLS[key] = (m, _Pool(pool, datas, threading.Lock()))  # m: its id stays its
-        return _POOLS[key][1]
+        if num_threads not in _POOLS:
+            _POOLS[num_threads] = _Pool(
+                mujoco.rollout.Rollout(nthread=num_threads), threading.Lock()
+            )
+        return _POOLS[num_threads]
+
+
+def _datas(m: mujoco.MjModel, num_threads: int) -> list:
+    """An ``MjData`` per thread for models of ``m``'s size signature (call under the pool's
+    lock): the latest few sets are kept, so a repeated call allocates none."""
+    key = (int(m.signature), num_threads)
+    with _DATAS_LOCK:
+        if key in _DATAS:
+            _DATAS.move_to_end(key)
+        else:
+            _DATAS[key] = [mujoco.MjData(m) for _ in range(num_threads)]
+            while len(_DATAS) > _KEPT_DATAS:
+                _DATAS.popitem(last=False)
+        return _DATAS[key]
 
 
 @atexit.register
 def _close_pools() -> None:
     with _POOLS_LOCK:
-        for _, pool in _POOLS.values():
-            pool.rollout.close()
+        for pool in _POOLS.values():
+            with pool.lock:
+                pool.rollout.close()
         _POOLS.clear()
+    with _DATAS_LOCK:
+        _DATAS.clear()
 
 
 def threads() -> int:
@@ -207,7 +224,7 @@ def _simulate(hand, flat, config, qpos, reference, objects, slots, num_threads, 
         values = cpu_values_per_step(hand, slots)
         chunk_size = max(num_threads, int(2**27 // (8 * nstep * values)))
     records = _Records.empty(hand, config, count)
-    pool = _pool(m, num_threads)
+    pool = _pool(num_threads)
     chunks = [(begin, min(begin + chunk_size, count)) for begin in range(0, count, chunk_size)]
 
     def physics(begin, end):
@@ -215,7 +232,7 @@ def _simulate(hand, flat, config, qpos, reference, objects, slots, num_threads, 
         with pool.lock:
             return pool.rollout.rollout(
                 models[begin:end],
-                pool.datas,
+                _datas(models[begin], num_threads),
                 initial[begin:end],
                 steps,
                 control_spec=spec,

@@ -680,16 +680,13 @@ def _lowest_z(m: mujoco.MjModel, d: mujoco.MjData, geom_id: int) -> float:
 def _keep_resting(spec, before: mujoco.MjModel, body, geom) -> None:
     """Move the edited object's body (and its keyframe positions) up or down so that its
     lowest point stays where the original geom's was: a resting object keeps resting."""
-    after = compile_spec(spec)
-    ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, geom.name) for m in (before, after)]
-    if not geom.name:  # unnamed: the body's only geom
-        ids = [int(m.body_geomadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body.name)])
-               for m in (before, after)]  # fmt: skip
+    after = compile_spec(spec)  # the same elements as ``before``: their compiled ids hold
+    ids = [int(geom.id)] * 2  # (by id, not name: the geom or its body may be unnamed)
     rise = lowest_offset(after, ids[1]) - lowest_offset(before, ids[0])
     pos = np.asarray(body.pos, float).copy()
     pos[2] += rise
     body.pos = pos
-    body_id = mujoco.mj_name2id(after, mujoco.mjtObj.mjOBJ_BODY, body.name)
+    body_id = int(body.id)
     free = [j for j in range(after.njnt) if after.jnt_bodyid[j] == body_id]
     z = int(after.jnt_qposadr[free[0]]) + 2
     for key in spec.keys:  # each keyframe at its own orientation of the object

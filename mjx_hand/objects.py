@@ -8,7 +8,11 @@ of the nominal one:
 - ``mass_scale``: its mass times this (inertia from the scaled geom);
 - ``friction``: its sliding friction coefficient. The object's geom gets the
   model's highest geom priority, so this is the friction of every contact
-  it makes (MuJoCo otherwise takes the larger of the two geoms' values);
+  it makes (MuJoCo otherwise takes the larger of the two geoms' values).
+  Where the priority would change more (another geom's larger condim or
+  torsional friction, another solref or solimp), that geom and the object
+  get an explicit contact pair with MuJoCo's own mixing of the two and the
+  variant's sliding friction;
 - ``offset``: a horizontal displacement of its initial position [m].
 
 :func:`sample_objects` draws them, seeded and reproducible;
@@ -186,12 +190,24 @@ def edit_spec(spec: mujoco.MjSpec, hand: Hand, variant: Objects) -> mujoco.MjSpe
             f"({[p.name or (p.geomname1, p.geomname2) for p in pairs]}), whose friction "
             "overrides the geom's: its friction cannot be randomized"
         )
+    keep_mixing = _pairs_to_keep_mixing(m, spec, geom_id)  # from the unedited geoms
     geom.size = np.asarray(geom.size) * scale
     geom.pos = np.asarray(geom.pos) * scale
     geom.mass = float(m.body_mass[hand.object_body_id]) * float(variant.mass_scale[0])
     body.explicitinertial = False
     geom.friction = [float(variant.friction[0]), geom.friction[1], geom.friction[2]]
     geom.priority = int(np.max(m.geom_priority)) + 1
+    friction = float(variant.friction[0])
+    for k, params in keep_mixing:
+        if not geom.name:
+            geom.name = f"mjx_hand_object_geom_{geom_id}"
+        other = next(e for e in spec.geoms if e.id == k)
+        if not other.name:
+            other.name = f"mjx_hand_geom_{k}"
+        pair = spec.add_pair(geomname1=geom.name, geomname2=other.name)
+        for field, value in params.items():
+            setattr(pair, field, value)
+        pair.friction = [friction, friction, *params["friction"][2:]]
     # Scale about the lowest point (in the world's z), so a resting object keeps resting.
     lowest = lowest_offset(m, geom_id)
     pos = np.asarray(body.pos, float).copy()
@@ -199,6 +215,77 @@ def edit_spec(spec: mujoco.MjSpec, hand: Hand, variant: Objects) -> mujoco.MjSpe
     pos[2] += (scale - 1.0) * lowest
     body.pos = pos
     return spec
+
+
+_CONTACT_FIELDS = ("condim", "friction", "solref", "solimp", "margin", "gap", "adhesion")
+
+
+def _pairs_to_keep_mixing(m: mujoco.MjModel, spec: mujoco.MjSpec, geom_id: int) -> list:
+    """``(geom id, MuJoCo's contact parameters with the object's geom)`` for each geom whose
+    contacts with the object the variant's ``priority`` would change beyond the sliding
+    friction. The priority makes the variant's friction rule the object's contacts (MuJoCo
+    otherwise takes the larger of the two geoms'), but MuJoCo then takes the object geom's
+    condim, solref, solimp and torsional and rolling friction too, where it would mix
+    them (equal priorities: the larger condim and friction, solref and solimp mixed) or
+    take the other geom's (a higher one). Those geoms get an explicit contact pair with
+    the parameters MuJoCo mixes for the two (read from a contact between copies of them)."""
+    g = geom_id
+    same_body = m.body_weldid[m.geom_bodyid] == m.body_weldid[m.geom_bodyid[g]]
+    touches = (m.geom_contype & m.geom_conaffinity[g]) | (m.geom_conaffinity & m.geom_contype[g])
+    excluded = set(m.exclude_signature.tolist())
+    out = []
+    for k in np.flatnonzero((touches > 0) & ~same_body):
+        bodies = sorted((int(m.geom_bodyid[g]), int(m.geom_bodyid[k])))
+        if (bodies[0] << 16) + bodies[1] in excluded or m.geom_priority[k] < m.geom_priority[g]:
+            continue  # no contacts, or the object's parameters ruled them already
+        ruled = m.geom_priority[k] > m.geom_priority[g]  # by k's: all must be the object's
+        same = (
+            (
+                m.geom_condim[k] == m.geom_condim[g]
+                if ruled
+                else m.geom_condim[k] <= m.geom_condim[g]
+            )
+            and np.all(
+                m.geom_friction[k, 1:] == m.geom_friction[g, 1:]
+                if ruled
+                else m.geom_friction[k, 1:] <= m.geom_friction[g, 1:]
+            )
+            and np.array_equal(m.geom_solref[k], m.geom_solref[g])
+            and np.array_equal(m.geom_solimp[k], m.geom_solimp[g])
+            and (not ruled or m.geom_adhesion[k] == m.geom_adhesion[g])
+        )
+        if not same:
+            out.append((int(k), _mixed_contact(spec, g, int(k))))
+    return out
+
+
+def _mixed_contact(spec: mujoco.MjSpec, g: int, k: int) -> dict:
+    """MuJoCo's parameters for a contact between geoms ``g`` and ``k`` of ``spec`` (compiled
+    ids): those of a contact between two overlapping spheres with their contact attributes."""
+    geoms = {e.id: e for e in spec.geoms}
+    probe = mujoco.MjSpec()
+    for x, i in ((0.0, g), (0.15, k)):
+        body = probe.worldbody.add_body(pos=[x, 0.0, 0.0])
+        body.add_freejoint()
+        sphere = body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.1, 0, 0])
+        for field in (*_CONTACT_FIELDS, "priority", "surfacevel"):
+            setattr(sphere, field, getattr(geoms[i], field))
+    model = probe.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    contact = data.contact[0]
+    if np.any(contact.surfacevel):
+        raise ValueError(
+            "randomized objects need an explicit contact pair between the object and a geom "
+            "with a surface velocity, which a pair cannot carry"
+        )
+    margin = max(float(geoms[g].margin), float(geoms[k].margin))
+    gap = max(float(geoms[g].gap), float(geoms[k].gap))
+    return dict(
+        condim=int(contact.dim), friction=np.array(contact.friction), solref=np.array(contact.solref),
+        solreffriction=np.array(contact.solreffriction), solimp=np.array(contact.solimp),
+        margin=margin, gap=gap, adhesion=float(contact.adhesion),
+    )  # fmt: skip
 
 
 def object_models(hand: Hand, objects: Objects, spec: mujoco.MjSpec | None = None) -> list:

@@ -13,6 +13,9 @@ map to valid plans for *any* value, so every iterate is feasible:
   coordinates ``objective.movable_points()`` allows (an ``Objective``: the
   interior points but the grasp, never a planned lift's rise; an objective
   without the method: the interior points); the start and the grasp stay put.
+  The box is not cut to ``Hand.joint_ranges``: a point within ``point_range``
+  of a range's bound can be moved past it (MuJoCo then clamps the servo's
+  command), and a concrete call with the tuned points is refused by name.
 
 With ``perturbations=K`` each step's gradient is the mean of the autodiff
 gradients at ``K`` antithetic perturbations ``params + sigma eps`` of each

@@ -146,6 +146,49 @@ def test_fingertips_by_name_site_body_or_geom():
     )
 
 
+def _object_contacts(hand, m, tips):
+    """{other geom: (dim, friction (5,), solref, solimp)} of the object's contacts at
+    qpos0 with the object moved onto fingertip geom ``tips[0]``'s centre (C MuJoCo)."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = hand.qpos0
+    mujoco.mj_kinematics(m, d)
+    o = hand.object_qpos_address
+    d.qpos[o : o + 3] = d.geom_xpos[tips[0]]
+    mujoco.mj_forward(m, d)
+    g = int(m.body_geomadr[hand.object_body_id])
+    out = {}
+    for i in range(d.ncon):
+        c = d.contact[i]
+        if g in (c.geom1, c.geom2):
+            other = int(c.geom2 if c.geom1 == g else c.geom1)
+            out[other] = (int(c.dim), np.array(c.friction), np.array(c.solref), np.array(c.solimp))
+    return out
+
+
+def test_object_variants_change_only_the_sliding_friction(scenes):
+    """The LEAP-style fingertips have condim 4 (the object 3): a variant's object contacts
+    keep MuJoCo's own mixing of the nominal model (condim 4 at the fingertips, the same
+    torsional and rolling friction, solref and solimp), with the variant's sliding friction.
+    The variant's geom priority made them condim 3 (no torsional friction) before."""
+    from mjx_hand.objects import Objects, object_models
+
+    hand = scenes["leap"]
+    m = hand.mj_model
+    tips = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in ("if_tip", "mf_tip")]
+    assert all(t >= 0 and m.geom_condim[t] == 4 for t in tips)
+    variant = Objects(np.ones(1), np.ones(1), np.array([0.55]), np.zeros((1, 2)))
+    nominal = _object_contacts(hand, m, tips)
+    edited = _object_contacts(hand, object_models(hand, variant)[0], tips)
+    assert set(nominal) == set(edited) and tips[0] in nominal and len(nominal) > 1
+    for other, (dim, friction, solref, solimp) in nominal.items():
+        got = edited[other]
+        assert got[0] == dim, mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, other)
+        np.testing.assert_array_equal(got[1], [0.55, 0.55, *friction[2:]])
+        np.testing.assert_array_equal(got[2], solref)
+        np.testing.assert_array_equal(got[3], solimp)
+    assert nominal[tips[0]][0] == 4
+
+
 def test_scene_places_the_palm_over_the_object(scenes):
     for name, palm_normal in (("allegro", [1.0, 0.0, 0.0]), ("leap", [0.0, 0.0, -1.0])):
         hand = scenes[name]

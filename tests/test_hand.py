@@ -97,6 +97,24 @@ def test_loader_errors_name_what_is_missing(tmp_path):
     assert others.joint_names == ("lf_bend", "rf_swing", "rf_bend")
 
 
+def test_an_unnamed_object_is_resized_resting():
+    """object_size on an object whose body and geom have no names (an IndexError before:
+    the body was looked up by its empty name): the cube, 4 -> 6 cm, still rests on the
+    floor, by MuJoCo's signed distance from it to the floor."""
+    text = open(GRIPPER).read()
+    unnamed = text.replace('<body name="cube"', "<body").replace('name="cube_geom" ', "")
+    hand = mjx_hand.Hand.load(unnamed.replace('<freejoint name="cube_free"/>', "<freejoint/>"),
+                              object_size=0.03)  # fmt: skip
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = hand.qpos0
+    mujoco.mj_forward(m, d)
+    cube = int(m.body_geomadr[hand.object_body_id])
+    np.testing.assert_allclose(m.geom_size[cube], [0.03, 0.03, 0.03])
+    floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    assert mujoco.mj_geomDistance(m, d, cube, floor, 1.0, None) == pytest.approx(0.0, abs=1e-12)
+
+
 def test_object_parameters(gripper):
     hand = mjx_hand.Hand.load(
         GRIPPER, object_shape="sphere", object_size=0.015, object_mass=0.2, object_friction=0.7
@@ -818,11 +836,21 @@ def test_a_plan_outside_a_joints_range_is_refused_by_name():
     objective = mjx_hand.Objective.create(hand, task)
     with pytest.raises(ValueError, match=r"points\[0, 2, 1\] = 0.5 is outside the range"):
         objective(task.durations[None], task.accels[None], points[None])
+    # The start is where the hand is, not a command: a model whose qpos0 lies outside a
+    # ctrlrange (0 below lf_bend's 0.1 here) still plans and rolls out from it.
+    above = text.replace('ctrlrange="-0.2 0.3"', 'ctrlrange="0.1 0.3"')
+    starts_outside = mjx_hand.Hand.load(above)
+    task = mjx_hand.default_task(starts_outside)
+    assert task.points[0, 1] == 0.0 and task.points[1:, 1].min() >= 0.1 - 1e-6
+    scored = mjx_hand.Objective.create(starts_outside, task, backend="mujoco")(
+        task.durations[None], task.accels[None]
+    )
+    assert np.isfinite(scored.cost.total).all()
 
 
 def test_c_mujoco_calls_from_several_threads_share_its_pool_safely():
-    """The C MuJoCo backend keeps one thread pool and its MjData per recording model across
-    calls: calls from four Python threads at once record what one call alone does."""
+    """The C MuJoCo backend keeps its thread pool and MjData across calls: calls from four
+    Python threads at once record what one call alone does."""
     import concurrent.futures
 
     hand = mjx_hand.Hand.load(GRIPPER)
@@ -834,6 +862,12 @@ def test_c_mujoco_calls_from_several_threads_share_its_pool_safely():
     for out in outs:
         for field in mjx_hand.Rollout._fields:
             np.testing.assert_array_equal(getattr(out, field), getattr(alone, field), field)
+    # One pool per thread count, and a bounded few sets of MjData, however many hands.
+    pools = dict(cpu_rollout_module._POOLS)
+    for _ in range(4):
+        mjx_hand.cpu_rollout(mjx_hand.Hand.load(GRIPPER), plans, **options)
+    assert cpu_rollout_module._POOLS == pools
+    assert len(cpu_rollout_module._DATAS) <= cpu_rollout_module._KEPT_DATAS
 
 
 def test_object_variants_the_model_would_ignore_are_refused():
