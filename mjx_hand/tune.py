@@ -13,9 +13,8 @@ map to valid plans for *any* value, so every iterate is feasible:
   coordinates ``objective.movable_points()`` allows (an ``Objective``: the
   interior points but the grasp, never a planned lift's rise; an objective
   without the method: the interior points); the start and the grasp stay put.
-  The box is not cut to ``Hand.joint_ranges``: a point within ``point_range``
-  of a range's bound can be moved past it (MuJoCo then clamps the servo's
-  command), and a concrete call with the tuned points is refused by name.
+  Each coordinate's reach is cut at its joint's range (``Hand.joint_ranges``):
+  a point at a bound moves only inward.
 
 With ``perturbations=K`` each step's gradient is the mean of the autodiff
 gradients at ``K`` antithetic perturbations ``params + sigma eps`` of each
@@ -174,9 +173,9 @@ def tune(
             "derivatives through the rollout): use an Objective with backend='mjx' or 'auto' "
             "(tune always differentiates the MJX rollout, Objective.evaluate)"
         )
-    hand = getattr(objective, "hand", None)
-    if hand is not None:
-        hand.mjx_model()  # a ValueError saying why, where MJX cannot simulate the hand
+    mjx_model = getattr(getattr(objective, "hand", None), "mjx_model", None)
+    if mjx_model is not None:
+        mjx_model()  # a ValueError saying why, where MJX cannot simulate the hand
     durations = np.asarray(durations, np.float32)
     accels = np.asarray(accels, np.float32)
     if durations.ndim != 2:
@@ -243,7 +242,13 @@ def tune(
     movable = np.asarray(movable() if movable else _interior(n, J), bool)
     if movable.shape != (n, J):
         raise ValueError(f"objective.movable_points() has shape {movable.shape}; expected {(n, J)}")
-    ranges = tuple(map(tuple, np.where(movable, point_range, 0.0).tolist()))
+    reach = tuple(map(tuple, np.where(movable, point_range, 0.0).tolist()))
+    # Each coordinate's bounds: its joint's range (Hand.joint_ranges), none for the palm's rise.
+    bounds = np.full((J, 2), [-np.inf, np.inf])
+    hand = getattr(objective, "hand", None)
+    if hand is not None:
+        bounds[: hand.num_joints] = hand.joint_ranges
+    ranges = (reach, tuple(map(tuple, bounds.tolist())))
     step, decode = _functions(
         objective, flags, clip_norm, ranges, optimizer_key, optimizer, mesh, K, sigma
     )
@@ -517,14 +522,23 @@ def _interior(n: int, J: int) -> np.ndarray:
 
 def _decode(params, fixed, flags, point_range):
     """(durations, accels, points) of unconstrained ``params``; ``point_range`` the (n, J)
-    largest offset of each via-point coordinate (0 where it stays)."""
+    largest offset of each via-point coordinate (0 where it stays) and the (J, 2) bounds of
+    each coordinate: a point moves up to that offset each way, cut at its bounds
+    (``points + room tanh(psi)``, ``room`` the way ``psi`` points)."""
     tune_accels, tune_durations, tune_points = flags
     phi = params["duration"] if tune_durations else jax.lax.stop_gradient(params["duration"])
     durations = fixed["low"] + (fixed["high"] - fixed["low"]) * jax.nn.sigmoid(phi)
     points = fixed["points"]
     if tune_points:
-        ranges = jnp.broadcast_to(jnp.asarray(point_range, points.dtype), points.shape)
-        points = points + ranges * jnp.tanh(params["points"])
+        reach, bounds = point_range
+        reach = jnp.broadcast_to(jnp.asarray(reach, points.dtype), points.shape)
+        lower, upper = (
+            jnp.broadcast_to(b, points.shape) for b in jnp.asarray(bounds, points.dtype).T
+        )
+        up = jnp.maximum(jnp.minimum(reach, upper - points), 0.0)
+        down = jnp.maximum(jnp.minimum(reach, points - lower), 0.0)
+        psi = params["points"]
+        points = points + jnp.where(psi > 0, up, down) * jnp.tanh(psi)
     theta = params["accel"] if tune_accels else jax.lax.stop_gradient(params["accel"])
     accels = lspb_jax.accels_from_params(points, durations, theta)
     return durations, accels, points

@@ -1,6 +1,8 @@
 """tune's options on a plan-only objective (no MJX: fast): what is frozen stays, ranges hold,
 clipping is per element, and via points move only inside their range."""
 
+import types
+
 import numpy as np
 import optax
 import pytest
@@ -88,6 +90,27 @@ def test_tune_points_moves_only_interior_points_within_range():
     assert np.all(np.abs(offset[:, 1:-1]) <= point_range * (1 + 1e-6))
     assert np.all(offset[:, 1:-1] > 0.9 * point_range)  # pulled towards the goal, to the edge
     assert np.all(lspb_jax.plan(result.points, result.durations, result.accels).feasible)
+
+
+def test_tune_points_stay_inside_the_joints_ranges():
+    """Point 1's joint 0 sits 0.02 below its range's upper bound (Hand.joint_ranges), and
+    the cost pulls it up: it stops at the bound, where a box of +-point_range around it
+    let it pass (MuJoCo would have clamped the command); joint 1, far from its bounds,
+    reaches the box's edge as before."""
+
+    class Bounded(PlanCost):
+        hand = types.SimpleNamespace(
+            num_joints=3, joint_ranges=np.array([[-1.0, 0.52], [-1.0, 1.0], [-1.0, 1.0]])
+        )
+
+    objective = Bounded(effort=0.0, goal_offset=1.0)
+    result = tune(
+        objective, START_DURATIONS, START_ACCELS, steps=40, tune_points=True,
+        point_range=0.05, optimizer=optax.adam(0.3), **QUIET,
+    )  # fmt: skip
+    assert np.all(result.points[:, 1, 0] <= np.float32(0.52))
+    assert np.all(result.points[:, 1, 0] > 0.51)  # pulled to the bound
+    assert np.all(result.points[:, 1, 1] - objective.points[1, 1] > 0.9 * 0.05)
 
 
 def test_tune_points_moves_only_what_the_objective_allows():
