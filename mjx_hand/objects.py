@@ -190,7 +190,6 @@ def edit_spec(spec: mujoco.MjSpec, hand: Hand, variant: Objects) -> mujoco.MjSpe
             f"({[p.name or (p.geomname1, p.geomname2) for p in pairs]}), whose friction "
             "overrides the geom's: its friction cannot be randomized"
         )
-    keep_mixing = _pairs_to_keep_mixing(m, spec, geom_id)  # from the unedited geoms
     geom.size = np.asarray(geom.size) * scale
     geom.pos = np.asarray(geom.pos) * scale
     geom.mass = float(m.body_mass[hand.object_body_id]) * float(variant.mass_scale[0])
@@ -198,7 +197,7 @@ def edit_spec(spec: mujoco.MjSpec, hand: Hand, variant: Objects) -> mujoco.MjSpe
     geom.friction = [float(variant.friction[0]), geom.friction[1], geom.friction[2]]
     geom.priority = int(np.max(m.geom_priority)) + 1
     friction = float(variant.friction[0])
-    for k, params in keep_mixing:
+    for k, params in _pairs_to_keep_mixing(hand):  # from the hand's unedited geoms
         if not geom.name:
             geom.name = f"mjx_hand_object_geom_{geom_id}"
         other = next(e for e in spec.geoms if e.id == k)
@@ -220,48 +219,46 @@ def edit_spec(spec: mujoco.MjSpec, hand: Hand, variant: Objects) -> mujoco.MjSpe
 _CONTACT_FIELDS = ("condim", "friction", "solref", "solimp", "margin", "gap", "adhesion")
 
 
-def _pairs_to_keep_mixing(m: mujoco.MjModel, spec: mujoco.MjSpec, geom_id: int) -> list:
+@functools.lru_cache(maxsize=8)
+def _pairs_to_keep_mixing(hand: Hand) -> tuple:
     """``(geom id, MuJoCo's contact parameters with the object's geom)`` for each geom whose
-    contacts with the object the variant's ``priority`` would change beyond the sliding
-    friction. The priority makes the variant's friction rule the object's contacts (MuJoCo
-    otherwise takes the larger of the two geoms'), but MuJoCo then takes the object geom's
-    condim, solref, solimp and torsional and rolling friction too, where it would mix
-    them (equal priorities: the larger condim and friction, solref and solimp mixed) or
-    take the other geom's (a higher one). Those geoms get an explicit contact pair with
-    the parameters MuJoCo mixes for the two (read from a contact between copies of them)."""
-    g = geom_id
+    contacts with the object the variants' raised ``priority`` would change beyond the
+    sliding friction. The priority makes a variant's friction rule the object's contacts
+    (MuJoCo otherwise takes the larger of the two geoms'), but MuJoCo then takes the object
+    geom's condim, solref, solimp and torsional and rolling friction too, where it would
+    mix them, or take the other geom's. Both are read from MuJoCo itself (a contact between
+    copies of the two geoms, with their own priorities and with the object's raised); where
+    they differ, the variant gets an explicit pair with the nominal parameters."""
+    m, spec = hand.mj_model, hand.spec
+    g = object_geom(hand)
     same_body = m.body_weldid[m.geom_bodyid] == m.body_weldid[m.geom_bodyid[g]]
     touches = (m.geom_contype & m.geom_conaffinity[g]) | (m.geom_conaffinity & m.geom_contype[g])
     excluded = set(m.exclude_signature.tolist())
+    top = int(np.max(m.geom_priority)) + 1  # as edit_spec gives the object
     out = []
     for k in np.flatnonzero((touches > 0) & ~same_body):
         bodies = sorted((int(m.geom_bodyid[g]), int(m.geom_bodyid[k])))
-        if (bodies[0] << 16) + bodies[1] in excluded or m.geom_priority[k] < m.geom_priority[g]:
-            continue  # no contacts, or the object's parameters ruled them already
-        ruled = m.geom_priority[k] > m.geom_priority[g]  # by k's: all must be the object's
-        same = (
-            (
-                m.geom_condim[k] == m.geom_condim[g]
-                if ruled
-                else m.geom_condim[k] <= m.geom_condim[g]
-            )
-            and np.all(
-                m.geom_friction[k, 1:] == m.geom_friction[g, 1:]
-                if ruled
-                else m.geom_friction[k, 1:] <= m.geom_friction[g, 1:]
-            )
-            and np.array_equal(m.geom_solref[k], m.geom_solref[g])
-            and np.array_equal(m.geom_solimp[k], m.geom_solimp[g])
-            and (not ruled or m.geom_adhesion[k] == m.geom_adhesion[g])
-        )
-        if not same:
-            out.append((int(k), _mixed_contact(spec, g, int(k))))
-    return out
+        if (bodies[0] << 16) + bodies[1] in excluded:
+            continue  # they never touch
+        nominal = _mixed_contact(spec, g, int(k))
+        ruled = _mixed_contact(spec, g, int(k), priority=top)
+        changed = [
+            f for f in nominal if f != "friction" and not np.array_equal(nominal[f], ruled[f])
+        ]
+        if changed or not np.array_equal(nominal["friction"][2:], ruled["friction"][2:]):
+            if np.any(nominal.pop("surfacevel")):
+                raise ValueError(
+                    "randomized objects need an explicit contact pair between the object and "
+                    f"geom {k}, which has a surface velocity that a pair cannot carry"
+                )
+            out.append((int(k), nominal))
+    return tuple(out)
 
 
-def _mixed_contact(spec: mujoco.MjSpec, g: int, k: int) -> dict:
+def _mixed_contact(spec: mujoco.MjSpec, g: int, k: int, priority: int | None = None) -> dict:
     """MuJoCo's parameters for a contact between geoms ``g`` and ``k`` of ``spec`` (compiled
-    ids): those of a contact between two overlapping spheres with their contact attributes."""
+    ids; ``priority``: ``g``'s instead of its own): those of a contact between two
+    overlapping spheres with their contact attributes."""
     geoms = {e.id: e for e in spec.geoms}
     probe = mujoco.MjSpec()
     for x, i in ((0.0, g), (0.15, k)):
@@ -270,21 +267,18 @@ def _mixed_contact(spec: mujoco.MjSpec, g: int, k: int) -> dict:
         sphere = body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.1, 0, 0])
         for field in (*_CONTACT_FIELDS, "priority", "surfacevel"):
             setattr(sphere, field, getattr(geoms[i], field))
+        if i == g and priority is not None:
+            sphere.priority = priority
     model = probe.compile()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     contact = data.contact[0]
-    if np.any(contact.surfacevel):
-        raise ValueError(
-            "randomized objects need an explicit contact pair between the object and a geom "
-            "with a surface velocity, which a pair cannot carry"
-        )
-    margin = max(float(geoms[g].margin), float(geoms[k].margin))
-    gap = max(float(geoms[g].gap), float(geoms[k].gap))
     return dict(
         condim=int(contact.dim), friction=np.array(contact.friction), solref=np.array(contact.solref),
         solreffriction=np.array(contact.solreffriction), solimp=np.array(contact.solimp),
-        margin=margin, gap=gap, adhesion=float(contact.adhesion),
+        margin=max(float(geoms[g].margin), float(geoms[k].margin)),
+        gap=max(float(geoms[g].gap), float(geoms[k].gap)), adhesion=float(contact.adhesion),
+        surfacevel=np.array(contact.surfacevel),
     )  # fmt: skip
 
 

@@ -158,6 +158,14 @@ def test_ik_reaches_reachable_targets(gripper):
     assert np.all((np.asarray(miss.q) >= lower - 1e-6) & (np.asarray(miss.q) <= upper + 1e-6))
 
 
+def bend_ctrlrange(ctrlrange: str) -> str:
+    """The gripper's MJCF with lf_bend's servo limited to ``ctrlrange`` (its joint: -0.2 1.2)."""
+    old = 'name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 1.2"'
+    text = open(GRIPPER).read()
+    assert old in text
+    return text.replace(old, f'name="m_lf_bend" joint="lf_bend" ctrlrange="{ctrlrange}"')
+
+
 def closing_plans():
     open_pose = np.zeros(4, np.float32)
     closed = np.array([0.3, 0.5, 0.3, 0.5], np.float32)
@@ -809,14 +817,7 @@ def test_a_plan_outside_a_joints_range_is_refused_by_name():
     """A via point past a servo's ctrlrange (or a joint's limits): MuJoCo clamps the command,
     and the joint silently stopped short of it. Named on both backends
     and by the objective; under a trace it is not checked (nothing concrete to name)."""
-    text = (
-        open(GRIPPER)
-        .read()
-        .replace(
-            'name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 1.2"',
-            'name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 0.3"',
-        )
-    )
+    text = bend_ctrlrange("-0.2 0.3")
     hand = mjx_hand.Hand.load(text)
     np.testing.assert_allclose(hand.joint_ranges[1], [-0.2, 0.3])
     plans = closing_plans()  # element 0 closes lf_bend to 0.5, element 1 to 0.25
@@ -838,8 +839,7 @@ def test_a_plan_outside_a_joints_range_is_refused_by_name():
         objective(task.durations[None], task.accels[None], points[None])
     # The start is where the hand is, not a command: a model whose qpos0 lies outside a
     # ctrlrange (0 below lf_bend's 0.1 here) still plans and rolls out from it.
-    above = text.replace('ctrlrange="-0.2 0.3"', 'ctrlrange="0.1 0.3"')
-    starts_outside = mjx_hand.Hand.load(above)
+    starts_outside = mjx_hand.Hand.load(bend_ctrlrange("0.1 0.3"))
     task = mjx_hand.default_task(starts_outside)
     assert task.points[0, 1] == 0.0 and task.points[1:, 1].min() >= 0.1 - 1e-6
     scored = mjx_hand.Objective.create(starts_outside, task, backend="mujoco")(
@@ -955,15 +955,7 @@ def test_models_the_rollouts_cannot_follow_are_refused():
 def test_ik_keeps_within_the_actuators_ctrlrange():
     """A position servo's ctrlrange narrower than its joint's range bounds the IK (it solved
     to 1.0 rad where the servo could command at most 0.4, and the servo clipped silently)."""
-    text = (
-        open(GRIPPER)
-        .read()
-        .replace(
-            '<position name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 1.2"/>',
-            '<position name="m_lf_bend" joint="lf_bend" ctrlrange="-0.2 0.4"/>',
-        )
-    )
-    hand = mjx_hand.Hand.load(text)
+    hand = mjx_hand.Hand.load(bend_ctrlrange("-0.2 0.4"))
     np.testing.assert_allclose(hand.joint_ranges[1], [-0.2, 0.4])
     m = hand.mj_model
     d = mujoco.MjData(m)
@@ -978,4 +970,4 @@ def test_ik_keeps_within_the_actuators_ctrlrange():
     with pytest.raises(
         ValueError, match=r"actuator 'm_lf_bend''s ctrlrange \[2.0, 3.0\] does not overlap"
     ):
-        mjx_hand.Hand.load(text.replace('ctrlrange="-0.2 0.4"', 'ctrlrange="2 3"'))
+        mjx_hand.Hand.load(bend_ctrlrange("2 3"))
