@@ -375,16 +375,18 @@ class _Records:
         size = functools.partial(mujoco.mj_stateSize, m)
         qpos_at = size(mujoco.mjtState.mjSTATE_TIME)
         qvel_at = qpos_at + m.nq
-        qpos = state[..., qpos_at:qvel_at]
-        qvel = state[..., qvel_at : qvel_at + m.nv]
+        # Only each tick's last step is read: views of those steps (no copy).
+        last = slice(config.substeps - 1, None, config.substeps)
+        tick_state, tick_sensors = state[:, last], sensors[:, last]  # (b, ticks, ...)
+        qpos = tick_state[..., qpos_at:qvel_at]
+        qvel = tick_state[..., qvel_at : qvel_at + m.nv]
 
         # A tick is bad when its last step's state is non-finite or too fast, or
         # when the time went back (MuJoCo reset the data after an instability).
-        ends = (np.arange(config.num_ticks) + 1) * config.substeps - 1
-        expected = (ends + 1) * m.opt.timestep
-        finite = np.all(np.isfinite(qpos[:, ends]), -1) & np.all(np.isfinite(qvel[:, ends]), -1)
-        fast = np.max(np.abs(np.nan_to_num(qvel[:, ends], nan=np.inf)), axis=-1) > config.max_speed
-        reset = np.abs(state[:, ends, 0] - expected) > 0.5 * m.opt.timestep
+        expected = (np.arange(config.num_ticks) + 1) * config.substeps * m.opt.timestep
+        finite = np.all(np.isfinite(qpos), -1) & np.all(np.isfinite(qvel), -1)
+        fast = np.max(np.abs(qvel), axis=-1) > config.max_speed  # NaN: not finite, above
+        reset = np.abs(tick_state[..., 0] - expected) > 0.5 * m.opt.timestep
         bad = ~finite | fast | reset  # (b, ticks)
         first_bad = np.where(bad.any(-1), bad.argmax(-1), config.num_ticks)
         self.diverged[rows] = bad.any(-1)
@@ -392,9 +394,10 @@ class _Records:
         # Each frame's last tick, or the last good tick before the first bad one.
         frame_ticks = (np.arange(config.num_frames) + 1) * config.stride - 1  # (K,)
         good_tick = np.minimum(frame_ticks[None, :], first_bad[:, None] - 1)  # (b, K), -1: none
-        step = np.maximum(good_tick, 0) * config.substeps + config.substeps - 1
-        take = lambda x: np.take_along_axis(x, step[..., None], axis=1)  # noqa: E731
-        frame_qpos, frame_qvel, frame_sensors = take(qpos), take(qvel), take(sensors)
+        at = (np.arange(len(good_tick))[:, None], np.maximum(good_tick, 0))
+        frame_state, frame_sensors = tick_state[at], tick_sensors[at]  # (b, K, ...)
+        frame_qpos = frame_state[..., qpos_at:qvel_at]
+        frame_qvel = frame_state[..., qvel_at : qvel_at + m.nv]
         if np.any(good_tick < 0):  # bad from the first tick: the initial state's record
             frame_qpos, frame_qvel, frame_sensors = _initial_records(
                 models,
@@ -410,7 +413,9 @@ class _Records:
         a["qd"][rows] = frame_qvel[..., hand.dof_ids]
         a["q_ref"][rows] = q_ref[:, frame_ticks]
         F = hand.num_fingertips
-        a["fingertips"][rows] = frame_sensors[..., recorder.fingertips].reshape(*step.shape, F, 3)
+        a["fingertips"][rows] = frame_sensors[..., recorder.fingertips].reshape(
+            *good_tick.shape, F, 3
+        )
         a["palm_pos"][rows] = frame_sensors[..., recorder.palm]
         if hand.object_qpos_address is not None:
             o = hand.object_qpos_address
@@ -422,10 +427,10 @@ class _Records:
             P = len(recorder.contact_tips)
             slots = (recorder.contacts.stop - recorder.contacts.start) // (P * _CONDATA)
             contacts = frame_sensors[..., recorder.contacts].reshape(
-                *step.shape, P, slots, _CONDATA
+                *good_tick.shape, P, slots, _CONDATA
             )
             normal = contacts[..., 1].sum(-1)  # (found, normal, t1, t2) per slot: (b, K, P)
-            force = np.zeros((*step.shape, F))
+            force = np.zeros((*good_tick.shape, F))
             for p, f in enumerate(recorder.contact_tips):  # each fingertip's pairs
                 force[..., f] += normal[..., p]
             a["contact_force"][rows] = force
