@@ -54,3 +54,12 @@ def safe_divide(num: Array, den: Array) -> Array:
     nonzero = den != 0
     # Safe stand-in 1.0 for the denominator: no inf/NaN in value or derivative.
     return xp.where(nonzero, num / xp.where(nonzero, den, 1.0), 0.0)
+
+
+def next_up(x: Array) -> Array:
+    """The next normal float above ``x >= 0``, with the derivative of ``x`` (nextafter
+    has none). Not a subnormal: XLA on CPUs flushes those to zero."""
+    xp = namespace(x)
+    held = jax.lax.stop_gradient(x) if xp is jnp else x
+    up = xp.maximum(xp.nextafter(held, xp.inf), xp.finfo(held.dtype).tiny)
+    return x + (up - held)  # exact: one ulp, or tiny - 0

@@ -98,23 +98,27 @@ def lspb(q0: ArrayLike, qf: ArrayLike, tf: ArrayLike, accel: ArrayLike, t: Array
     dq = qf - q0
     direction = jnp.sign(dq)
     tf_safe = _safe_duration(tf)
-    t_b = _blend_time(jnp.abs(dq), tf_safe, jnp.abs(accel))
+    t_b, denominator = _blend(jnp.abs(dq), tf_safe, jnp.abs(accel))
     a = direction * _at_least_min(jnp.abs(accel), jnp.abs(dq), tf_safe)
-    cruise = a * t_b
+    # v = a t_b = dq / (tf/2 + sqrt(...)): smooth through dq = 0, where sign(dq) |dq|
+    # would give the derivative 0 instead of 1 / tf.
+    cruise = dq / denominator
     zero = jnp.zeros_like(t)
 
     to_go = tf_safe - t
     mid = t - 0.5 * tf_safe
+    # At rest the first blend is closed (t_b = 0): at t = 0 it still wins over the cruise,
+    # the same values, but the derivatives of a start at rest (any change opens it there).
+    cruising = (t > t_b) | ((t == t_b) & (t_b > 0))
     pieces = [
-        # (active from, q, qd, qdd): the later piece wins at a switch.
-        (0.0, q0 + 0.5 * a * jnp.square(t), a * t, a + zero),
-        (t_b, 0.5 * (q0 + qf) + cruise * mid, cruise + zero, zero),
-        (tf_safe - t_b, qf - 0.5 * a * jnp.square(to_go), a * to_go, -a + zero),
-        (tf_safe, qf + zero, zero, zero),
+        # (active, q, qd, qdd): the later piece wins at a switch.
+        (t >= 0.0, q0 + 0.5 * a * jnp.square(t), a * t, a + zero),
+        (cruising, 0.5 * (q0 + qf) + cruise * mid, cruise + zero, zero),
+        (t >= tf_safe - t_b, qf - 0.5 * a * jnp.square(to_go), a * to_go, -a + zero),
+        (t >= tf_safe, qf + zero, zero, zero),
     ]
     q, qd, qdd = q0 + zero, zero, zero
-    for start, q_piece, qd_piece, qdd_piece in pieces:
-        active = t >= start
+    for active, q_piece, qd_piece, qdd_piece in pieces:
         q = jnp.where(active, q_piece, q)
         qd = jnp.where(active, qd_piece, qd)
         qdd = jnp.where(active, qdd_piece, qdd)
@@ -125,17 +129,21 @@ def lspb(q0: ArrayLike, qf: ArrayLike, tf: ArrayLike, accel: ArrayLike, t: Array
 
 
 def _blend_time(distance: jax.Array, tf: jax.Array, accel: jax.Array) -> jax.Array:
-    """t_b from |dq|, tf > 0 and |a|; the accel is raised to the minimum if below.
+    """t_b from |dq|, tf > 0 and |a|; the accel is raised to the minimum if below."""
+    return _blend(distance, tf, accel)[0]
 
-    Written as (|dq|/a) / (tf/2 + sqrt(tf^2/4 - |dq|/a)), the rationalized form of
-    tf/2 - sqrt(...): no cancellation for long linear segments, and exactly 0
-    for zero displacement.
+
+def _blend(distance: jax.Array, tf: jax.Array, accel: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(t_b, tf/2 + sqrt(tf^2/4 - |dq|/a)) from |dq|, tf > 0 and |a| (raised to the
+    minimum if below). t_b is written as (|dq|/a) / (tf/2 + sqrt(tf^2/4 - |dq|/a)), the
+    rationalized form of tf/2 - sqrt(...): no cancellation for long linear segments,
+    and exactly 0 for zero displacement.
     """
     accel = _at_least_min(accel, distance, tf)
     accel_safe = jnp.where(accel > 0, accel, 1.0)  # a = 0 only when |dq| = 0
     ratio = distance / accel_safe
-    root = _numerics.safe_sqrt(0.25 * jnp.square(tf) - ratio)
-    return ratio / (0.5 * tf + root)
+    denominator = 0.5 * tf + _numerics.safe_sqrt(0.25 * jnp.square(tf) - ratio)
+    return ratio / denominator, denominator
 
 
 def _at_least_min(accel: jax.Array, distance: jax.Array, tf: jax.Array) -> jax.Array:

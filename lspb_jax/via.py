@@ -234,7 +234,17 @@ def _plan_arrays(points, durations, accels, initial_velocity) -> Plan:
         ],
         axis=-2,
     )
-    blend_anchor_velocities = xp.concatenate([incoming[..., :-1, :], zero], axis=-2)
+    # A blend closes (zero length) where the velocities on its two sides are equal, as for
+    # a joint at rest on both sides of a via point. Any change of the inputs opens it on
+    # both sides of its time, where the velocity is their mean: anchored there with that
+    # mean (equal to both, bit for bit), and the next line starting one ulp later, a
+    # sample exactly at a closed blend takes it, with the derivative of an open one (the
+    # line's is one side's). At the start the blend's velocity is the initial one.
+    closed = (blend_times[..., :-1, :] == 0) & (incoming[..., :-1, :] == velocities)
+    mean = 0.5 * (incoming[..., :-1, :] + velocities)
+    interior = xp.where(closed[..., 1:, :], mean[..., 1:, :], incoming[..., 1:-1, :])
+    blend_anchor_velocities = xp.concatenate([incoming[..., :1, :], interior, zero], axis=-2)
+    line_starts_after = xp.where(closed, _numerics.next_up(linear_starts), linear_starts)
     # Linear segments are anchored at their start, the end of the previous blend
     # (the first one also carries the distance covered at the initial velocity).
     start_drift = xp.concatenate(
@@ -253,7 +263,7 @@ def _plan_arrays(points, durations, accels, initial_velocity) -> Plan:
         linear_velocities=velocities,
         duration=via_times[..., -1, 0],
         feasible=inputs_ok & roots_ok & xp.all(linear_ok, axis=-2),
-        segment_start_times=_interleave(blend_starts, linear_starts),
+        segment_start_times=_interleave(blend_starts, line_starts_after),
         segment_accels=_interleave(blend_accels, xp.zeros_like(velocities)),
         anchor_times=_interleave(blend_anchor_times, linear_starts),
         anchor_positions=_interleave(blend_anchor_positions, linear_anchor_positions),

@@ -64,7 +64,13 @@ def test_exact_selected_points_and_gradients(x64):
         np.testing.assert_allclose(
             g_durations[k], (f(points, up) - f(points, down)) / (2 * h), rtol=1e-5, atol=1e-7
         )
-    assert np.all(np.isfinite(g_points))
+    for index in np.ndindex(*points.shape):
+        up, down = points.copy(), points.copy()
+        up[index] += h
+        down[index] -= h
+        np.testing.assert_allclose(
+            g_points[index], (f(up, durations) - f(down, durations)) / (2 * h), rtol=1e-5, atol=1e-7
+        )
 
 
 def test_exact_reports_when_pseudo_blends_cannot_fit():

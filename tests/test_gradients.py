@@ -1,4 +1,4 @@
-"""Gradients of evaluated trajectories: finite differences, jacfwd vs jacrev, edge cases."""
+"""Gradients of evaluated trajectories: finite differences (of lspb_jax and of the reference), edge cases."""
 
 import jax
 import jax.numpy as jnp
@@ -58,7 +58,9 @@ def test_gradient_matches_finite_differences(x64, seed, n, joints):
         )
 
 
-def test_jacfwd_equals_jacrev(x64):
+def test_jacobian_matches_the_reference_differences(x64):
+    """The whole Jacobian of the samples (reverse mode) against central differences of
+    the independent float64 NumPy reference (tests/reference.py), not of lspb_jax."""
     points, durations, accels = random_plan(4, 4, 2)
     t = np.linspace(0.05, durations.sum() - 0.05, 9)
 
@@ -66,10 +68,25 @@ def test_jacfwd_equals_jacrev(x64):
         s = lspb_jax.evaluate(lspb_jax.plan(points, durations, accels), t)
         return jnp.concatenate([s.q.reshape(-1), s.qd.reshape(-1)])
 
+    def reference_samples(points, durations, accels):
+        planned, full = reference.plan(points, durations, accels)
+        q, qd, _ = reference.evaluate(planned, full, t)
+        return np.concatenate([q.reshape(-1), qd.reshape(-1)])
+
+    args = (points, durations, accels)
     for argnum in range(3):
-        forward = jax.jacfwd(f, argnums=argnum)(points, durations, accels)
-        reverse = jax.jacrev(f, argnums=argnum)(points, durations, accels)
-        np.testing.assert_allclose(forward, reverse, rtol=1e-10, atol=1e-12)
+        got = np.asarray(jax.jacrev(f, argnums=argnum)(*args))
+        want = np.zeros_like(got)
+        x, h = np.asarray(args[argnum], np.float64), 1e-6
+        for index in np.ndindex(*x.shape):
+            up, down = x.copy(), x.copy()
+            up[index] += h
+            down[index] -= h
+            moved = lambda y, k=argnum: [y if i == k else a for i, a in enumerate(args)]  # noqa: E731
+            want[(slice(None), *index)] = (
+                reference_samples(*moved(up)) - reference_samples(*moved(down))
+            ) / (2 * h)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6 * (1 + np.abs(want).max()))
 
 
 def edge_cases():
@@ -92,25 +109,69 @@ def edge_cases():
     yield "no motion at all", [[0.5], [0.5]], [1.0], 1.0
 
 
+def one_sided_differences(f, feasible, args, argnum, h=1e-7):
+    """(backward, forward) float64 differences of the vector ``f`` in each element of
+    ``args[argnum]``: ``(2, outputs, *shape)``, NaN where the step leaves the feasible set."""
+    x = np.array(args[argnum], dtype=np.float64)
+    base = np.asarray(f(*args))
+    out = np.full((2, base.size, *x.shape), np.nan)
+    for index in np.ndindex(*x.shape):
+        for side, step in enumerate((-h, h)):
+            moved = x.copy()
+            moved[index] += step
+            shifted = list(args)
+            shifted[argnum] = moved
+            if feasible(*shifted):
+                out[(side, slice(None), *index)] = (np.asarray(f(*shifted)) - base) / step
+    return out
+
+
 @pytest.mark.parametrize("name,points,durations,accels", list(edge_cases()))
-def test_gradient_finite_at_edges(name, points, durations, accels):
-    points, durations = np.asarray(points, np.float32), np.asarray(durations, np.float32)
-    accels = np.broadcast_to(np.asarray(accels, np.float32), points.shape)
+def test_gradient_at_edges_is_a_one_sided_derivative(x64, name, points, durations, accels):
+    """At an edge (a zero displacement, a closed blend, the minimum acceleration, every
+    switch time sampled exactly), the derivatives are finite, of sane size, and each
+    sample's is one of its one-sided float64 differences (or between them, at a kink)."""
+    points, durations = np.asarray(points, np.float64), np.asarray(durations, np.float64)
+    accels = np.broadcast_to(np.asarray(accels, np.float64), points.shape)
     planned = lspb_jax.plan(points, durations, accels)
     assert np.all(planned.feasible), name
-    # Include every switch time exactly, t = 0 and t = duration.
-    t = jnp.concatenate(
-        [planned.segment_start_times.reshape(-1), jnp.array([0.0, planned.duration])]
-    )
+    # Include every switch time exactly, t = 0 and t = duration (the lines' from their
+    # anchors: after a closed blend the start is one ulp later, so a sample at the via
+    # time takes the blend).
+    switches = [planned.segment_start_times[0::2], planned.anchor_times[1::2]]
+    t = jnp.concatenate([x.reshape(-1) for x in switches] + [jnp.array([0.0, planned.duration])])
 
-    def f(points, durations, accels):
+    def with_qdd(points, durations, accels):
         s = lspb_jax.evaluate(lspb_jax.plan(points, durations, accels), t)
         return jnp.sum(s.q) + jnp.sum(s.qd) + jnp.sum(jnp.square(s.qdd))
 
-    grads = jax.grad(f, argnums=(0, 1, 2))(points, durations, accels)
+    grads = jax.grad(with_qdd, argnums=(0, 1, 2))(points, durations, accels)
     for g in grads:
         assert np.all(np.isfinite(g)), (name, grads)
         assert np.max(np.abs(g)) < 1e4, (name, grads)  # finite *and* of sane size
+
+    if name == "minimum accel":
+        return  # every step leaves the feasible set on one side: see the next test
+
+    # q and qd are continuous in the inputs (qdd jumps where a switch time crosses a
+    # sample): each sample's derivative against one-sided differences.
+    def samples(points, durations, accels):
+        s = lspb_jax.evaluate(lspb_jax.plan(points, durations, accels), t)
+        return jnp.concatenate([s.q.reshape(-1), s.qd.reshape(-1)])
+
+    f = jax.jit(samples)
+    flags = jax.jit(lambda *a: jnp.all(lspb_jax.plan(*a).feasible))
+    args = (points, durations, accels)
+    for argnum, jac in enumerate(jax.jacfwd(samples, argnums=(0, 1, 2))(*args)):
+        sides = one_sided_differences(f, lambda *a: bool(flags(*a)), args, argnum)
+        jac = np.asarray(jac)
+        for index in np.ndindex(*jac.shape):
+            pair = sides[(slice(None), *index)]
+            assert np.all(np.isfinite(pair)), (name, argnum, index, pair)  # inside the set
+            tol = 1e-5 * (1 + np.max(np.abs(pair)))
+            near_one = np.min(np.abs(pair - jac[index])) <= tol
+            between = pair.min() - tol <= jac[index] <= pair.max() + tol
+            assert near_one or between, (name, argnum, index, jac[index], pair)
 
 
 def test_gradient_exact_at_minimum_accel(x64):

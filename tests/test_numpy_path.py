@@ -37,6 +37,11 @@ def test_plan_numpy_from_a_moving_start(inputs):
     v0 = rng.uniform(-0.2, 0.2, points[..., 0, :].shape)
     planned = lspb_jax.plan_numpy(points, durations, 4.0 * accels, initial_velocity=v0)
     ok = planned.feasible
+    # Not vacuous: from a slow start most joints are feasible (at least a third in 300
+    # examples), and the flags are the JAX planner's.
+    assert ok.any()
+    on_jax = jax.jit(lspb_jax.plan)(points, durations, 4.0 * accels, initial_velocity=v0)
+    np.testing.assert_array_equal(ok, np.asarray(on_jax.feasible))
     start = lspb_jax.evaluate_numpy(planned, 0.0)
     np.testing.assert_allclose(start.q[ok], points[..., 0, :][ok], atol=1e-12)
     np.testing.assert_allclose(start.qd[ok], v0[ok], atol=1e-12)

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from strategies import plan_inputs
+from test_gradients import central_difference
 
 import lspb_jax
 
@@ -27,9 +28,9 @@ def test_any_parameters_give_a_feasible_plan(inputs, seed, spread):
     assert np.all(np.asarray(durations) > 0)
 
 
-def test_gradients_through_the_parametrization_are_finite():
+def test_gradients_through_the_parametrization_match_finite_differences(x64):
     rng = np.random.default_rng(0)
-    points = rng.uniform(-1, 1, (3, 5, 4)).astype(np.float32)
+    points = rng.uniform(-1, 1, (3, 5, 4))
     points[:, 2] = points[:, 1]  # a zero displacement
     t = jnp.linspace(0.0, 4.0, 64)
 
@@ -37,14 +38,16 @@ def test_gradients_through_the_parametrization_are_finite():
         durations = lspb_jax.durations_from_params(phi)
         accels = lspb_jax.accels_from_params(points, durations, theta)
         s = lspb_jax.evaluate(lspb_jax.plan(points, durations, accels), t)
-        return jnp.mean(jnp.square(s.qdd)) * 1e-3 + jnp.sum(durations)
+        return jnp.mean(jnp.square(s.qdd)) * 1e-3 + jnp.mean(jnp.square(s.q)) + jnp.sum(durations)
 
-    phi = jnp.zeros((3, 4))
-    theta = jnp.zeros((3, 5, 4))
+    phi = rng.normal(0.0, 0.3, (3, 4))
+    theta = rng.normal(0.0, 0.3, (3, 5, 4))
     grads = jax.grad(cost, argnums=(0, 1))(phi, theta)
-    for g in grads:
-        assert np.all(np.isfinite(g))
-    assert np.any(np.asarray(grads[1]) != 0)
+    f = jax.jit(cost)
+    for argnum, g in enumerate(grads):
+        want = central_difference(f, (phi, theta), argnum)
+        np.testing.assert_allclose(g, want, rtol=1e-5, atol=1e-6 * (1 + np.abs(want).max()))
+    assert np.abs(grads[1]).max() > 1e-3  # the accelerations matter to this cost
 
 
 def test_round_trip(x64):
@@ -90,22 +93,34 @@ def test_round_trip_with_joints_at_rest():
     )
 
 
-def test_gradients_finite_with_joints_at_rest():
+def test_gradients_with_joints_at_rest_match_finite_differences(x64):
     # A zero bound used to give 0/0 inside accel_bounds: a NaN in reverse mode (0 * inf)
-    # even for outputs that do not depend on it.
-    points = np.array([[0.0, 0.0, 0.1], [1e-9, -0.4, 0.3], [0.0, -0.4, 0.5]], np.float32)
-    durations = np.array([0.4, 0.3], np.float32)
-    theta = np.zeros((3, 3), np.float32)
+    # even for outputs that do not depend on it. Joint 0 barely moves, joint 1 rests
+    # in the second segment.
+    points = np.array([[0.0, 0.0, 0.1], [1e-9, -0.4, 0.3], [0.0, -0.4, 0.5]])
+    durations = np.array([0.4, 0.3])
+    theta = np.zeros((3, 3))
 
     def total(durations, theta):
         accels = lspb_jax.accels_from_params(points, durations, theta)
         plan = lspb_jax.plan(points, durations, accels)
-        return jnp.sum(lspb_jax.evaluate(plan, jnp.linspace(0.0, 0.8, 41)).q) + jnp.sum(accels)
+        return jnp.sum(lspb_jax.evaluate(plan, jnp.linspace(0.01, 0.69, 41)).q) + jnp.sum(accels)
 
-    for g in jax.grad(total, argnums=(0, 1))(durations, theta):
-        assert np.all(np.isfinite(np.asarray(g)))
-    jacobian = jax.jacrev(lambda d: lspb_jax.accel_bounds(points, d))(durations)
-    assert np.all(np.isfinite(np.asarray(jacobian)))
+    f = jax.jit(total)
+    for argnum, g in enumerate(jax.grad(total, argnums=(0, 1))(durations, theta)):
+        want = central_difference(f, (durations, theta), argnum)
+        np.testing.assert_allclose(g, want, rtol=1e-5, atol=1e-6 * (1 + np.abs(want).max()))
+    jacobian = np.asarray(jax.jacrev(lambda d: lspb_jax.accel_bounds(points, d))(durations))
+    bounds = jax.jit(lambda d: lspb_jax.accel_bounds(points, d))
+    h = 1e-7
+    for i in range(2):
+        step = np.eye(2)[i] * h
+        want = (np.asarray(bounds(durations + step)) - np.asarray(bounds(durations - step))) / (
+            2 * h
+        )
+        np.testing.assert_allclose(
+            jacobian[..., i], want, rtol=1e-5, atol=1e-6 * (1 + np.abs(want).max())
+        )
 
 
 def test_eager_calls_run_one_program_per_shape_and_still_check_arguments():

@@ -130,17 +130,39 @@ def test_gradient_finite_and_exact_at_the_minimum(x64):
     assert np.all(np.isfinite(jax.grad(lambda a: jnp.sum(f(a)))(a_min)))
 
 
-def test_gradient_finite_at_zero_displacement_and_switch_times():
-    def f(q0, qf, tf, a):
-        s = lspb_jax.lspb(q0, qf, tf, a, jnp.array([0.0, 0.5, 1.0, 2.0]))
-        return jnp.sum(s.q + s.qd)
+def test_gradient_at_zero_displacement_and_switch_times_is_one_sided(x64):
+    """At rest, and at samples on the switch times (t = 0, t_b, t_f - t_b, t_f), each
+    sample's derivative is one of the reference's one-sided differences, or between them
+    (at a kink). At the minimum acceleration (the feasible set's boundary) only finite."""
+    t = np.array([0.0, 0.5, 1.0, 1.5, 2.0])
 
-    for args in [(0.5, 0.5, 2.0, 1.0), (0.0, 1.0, 2.0, 1.0), (0.0, 1.0, 2.0, 4.0)]:
-        grads = jax.grad(f, argnums=(0, 1, 2, 3))(*args)
-        assert all(np.isfinite(g) for g in grads), (args, grads)
+    def f(q0, qf, tf, a):
+        s = lspb_jax.lspb(q0, qf, tf, a, jnp.asarray(t))
+        return jnp.concatenate([s.q, s.qd])
+
+    def reference(args):
+        q, qd, _ = np.array([reference_segment(*args, time) for time in t]).T
+        return np.concatenate([q, qd])
+
+    # At rest; t_b = 0.5 and 1.5 are samples (a = 4: t_b = 1 - sqrt(1 - 1/2) is not).
+    for args in [(0.5, 0.5, 2.0, 1.0), (0.0, 1.0, 2.0, 4.0), (0.0, 0.75, 2.0, 2.0)]:
+        jac = np.stack(jax.jacfwd(f, argnums=(0, 1, 2, 3))(*args), axis=-1)  # (outputs, 4)
+        h = 1e-7
+        for i in range(4):
+            step = np.eye(4)[i] * h
+            forward = (reference(np.add(args, step)) - reference(args)) / h
+            backward = (reference(args) - reference(np.subtract(args, step))) / h
+            low, high = np.minimum(forward, backward), np.maximum(forward, backward)
+            tol = 1e-5 * (1 + np.abs([forward, backward]).max())
+            between = (low - tol <= jac[:, i]) & (jac[:, i] <= high + tol)
+            np.testing.assert_array_equal(between, True, err_msg=f"{args} input {i}: {jac[:, i]}")
+    # a = 1 is the minimum for (0, 1, 2): below it the segment is infeasible.
+    for g in jax.jacfwd(f, argnums=(0, 1, 2, 3))(0.0, 1.0, 2.0, 1.0):
+        assert np.all(np.isfinite(g)) and np.max(np.abs(g)) < 1e4
 
 
 def test_under_jit_a_low_accel_is_raised_to_the_minimum():
     s = jax.jit(lspb_jax.lspb)(0.0, 1.0, 1.0, 1.0, jnp.array([0.5, 1.0]))  # minimum is 4
     np.testing.assert_allclose(s.q, [0.5, 1.0], rtol=1e-6)
-    assert np.all(np.isfinite(s.qd))
+    # a = 4, t_b = 0.5: the peak velocity a t_b = 2 at the middle, at rest at the end.
+    np.testing.assert_allclose(s.qd, [2.0, 0.0], rtol=1e-6, atol=1e-6)
