@@ -3,7 +3,8 @@
 Each segment ``s`` is a quadratic about its anchor,
 ``q_s(t) = p_s + v_s u + a_s u^2 / 2`` with ``u = t - anchor_s``. A sample
 takes the last segment whose start time is ``<= t`` (so ``qdd`` is
-right-continuous at a switch and zero-length segments are skipped); before
+right-continuous at a switch and zero-length segments are skipped; a line after a
+closed blend starts one ulp late, so a sample there takes the blend); before
 0 it holds the first point, from ``duration`` on the last point with zero
 velocity and acceleration. Written as a chain of selects over the ``S``
 segments (a static Python loop), it fuses into one elementwise kernel: O(S)
