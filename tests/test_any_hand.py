@@ -118,7 +118,8 @@ def test_a_pathlib_path_loads():
 
     hand = mjx_hand.Hand.load(pathlib.Path(ALLEGRO))
     assert hand.num_joints == 16  # it was refused: "must be a path ...; got PosixPath"
-    assert mjx_hand.scene(pathlib.Path(ALLEGRO)) is not None
+    from_path, from_text = mjx_hand.scene(pathlib.Path(ALLEGRO)), mjx_hand.scene(ALLEGRO)
+    assert from_path.to_xml() == from_text.to_xml()
 
 
 def test_fingertips_by_name_site_body_or_geom():

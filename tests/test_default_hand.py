@@ -15,7 +15,6 @@ from conftest import x64_enabled
 
 import lspb_jax
 import mjx_hand
-from mjx_hand.control import smooth_fraction
 from mjx_hand.model import lowest_offset
 
 pytestmark = pytest.mark.timeout(1200)
@@ -225,7 +224,8 @@ def test_rollout_matches_cpu_mujoco(hand, grasp):
     q, objects = [], []
     for k in range(ticks):
         d.ctrl[hand.actuator_ids] = np.asarray(reference.q[k])
-        lift = LIFT * float(smooth_fraction((k * CTRL_DT - LIFT_START) / LIFT_TIME))
+        x = min(max((k * CTRL_DT - LIFT_START) / LIFT_TIME, 0.0), 1.0)  # the documented rise:
+        lift = LIFT * (2 * x * x if x < 0.5 else 1 - 2 * (1 - x) ** 2)  # two parabolas
         d.mocap_pos[:] = mocap0
         d.mocap_pos[hand.palm_mocap_id, 2] += lift
         for _ in range(substeps):

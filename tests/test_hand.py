@@ -71,7 +71,10 @@ def test_loader_errors_name_what_is_missing(tmp_path):
         match=r"several bodies have free joints \(\['cube', 'ball'\]\): pass object_body",
     ):
         mjx_hand.Hand.load(two_objects)
-    assert mjx_hand.Hand.load(two_objects, object_body="ball").object_body_id is not None
+    chosen = mjx_hand.Hand.load(two_objects, object_body="ball")
+    assert chosen.object_body_id == mujoco.mj_name2id(
+        chosen.mj_model, mujoco.mjtObj.mjOBJ_BODY, "ball"
+    )
     with pytest.raises(
         ValueError, match=r"tendon=True needs joints named <finger>_mid and <finger>_dist"
     ):
@@ -334,13 +337,32 @@ def test_grasp_cost_terms(gripper, rolled):
     assert np.all(tracking > 0) and np.all(effort > 0)
     np.testing.assert_allclose(cost.terms["tracking"], tracking, rtol=1e-5)
     np.testing.assert_allclose(cost.terms["effort"], effort, rtol=1e-5)
-    # The total: the default weights times the terms, where tracking, effort, duration and
-    # arrival are the independent values above.
-    weights = mjx_hand.DEFAULT_WEIGHTS
+    # Contact, hold and disturbance from the records, in float64 NumPy, as the module doc
+    # defines them (the default options: a 0.5-5 N band of scale 0.25 N, a 5 mm dead zone,
+    # 2 cm per radian; non-smooth: the arrival frame nearest the plan's end).
+    rows = np.arange(2)
+    force = np.asarray(out.contact_force, np.float64)[rows, arrival]  # (2, F)
+    contact = 0.25 * np.mean(
+        np.logaddexp(0.0, (0.5 - force) / 0.25) + np.logaddexp(0.0, (force - 5.0) / 0.25), -1
+    )
+    relative = np.asarray(out.object_pos, np.float64) - np.asarray(out.palm_pos, np.float64)
+    drift = np.linalg.norm(relative[:, -1] - relative[rows, arrival], axis=-1)
+    hold = np.square(np.maximum(drift - 0.005, 0.0))
+    pos, quat = np.asarray(out.object_pos, np.float64), np.asarray(out.object_quat, np.float64)
+    dot = np.minimum(np.abs(np.sum(quat[:, :1] * quat, -1)), 1.0)
+    moved = np.sum(np.square(pos - pos[:, :1]), -1) + np.square(0.02 * 2 * np.arccos(dot))
+    approach = np.asarray(out.time)[None] <= np.asarray(plans.duration)[:, None]
+    disturbance = np.sum(moved * approach, -1) / np.maximum(approach.sum(-1), 1)
+    np.testing.assert_allclose(cost.terms["contact"], contact, rtol=1e-5)
+    np.testing.assert_allclose(cost.terms["hold"], hold, rtol=1e-5, atol=1e-10)
+    np.testing.assert_allclose(cost.terms["disturbance"], disturbance, rtol=1e-4, atol=1e-10)
+    # The total: the default weights times these independent values.
     independent = {"tracking": tracking, "effort": effort, "arrival": 0.0,
-                   "duration": np.asarray(plans.duration, np.float64)}  # fmt: skip
-    terms = {k: independent.get(k, np.asarray(v, np.float64)) for k, v in cost.terms.items()}
-    expected = sum(weights[k] * terms[k] for k in terms)
+                   "duration": np.asarray(plans.duration, np.float64), "contact": contact,
+                   "hold": hold, "disturbance": disturbance, "reach": 0.0}  # fmt: skip
+    assert set(independent) == set(cost.terms)
+    weights = mjx_hand.DEFAULT_WEIGHTS
+    expected = sum(weights[k] * independent[k] for k in independent)
     np.testing.assert_allclose(cost.total, expected, rtol=1e-5)
     with pytest.raises(ValueError, match=r"unknown cost terms \['grip'\]"):
         mjx_hand.grasp_cost(plans, out, reached, weights={"grip": 1.0})
@@ -586,35 +608,43 @@ def test_no_object_no_contact_force_on_c_mujoco():
 
 
 def replay(hand, plans, options):
-    """An independent C MuJoCo reference for ``cpu_rollout``: the plans' open-loop inputs
-    stepped one ``mj_step`` at a time, with the mocap bodies at keyframe 0's pose (read
-    from the model here); at each recorded frame's last step (whose forward pass ``d``
-    holds after ``mj_step``) the fingertip sites, the normal force by ``mj_contactForce`` of
-    every contact between a fingertip's rigid body and the object's (the bodies welded
-    together, by ``body_weldid``), the effort and the most contacts of one fingertip."""
-    config = mjx_hand.control.make_config(
-        hand, float(np.max(plans.duration)), velocity_feedforward=False, lift_height=0.0,
-        lift_start=None, lift_duration=0.5, remat=False, differentiable=False,
-        max_speed=100.0, planned_lift=False, **options,
-    )  # fmt: skip
-    inputs = cpu_rollout_module.open_loop_inputs(hand, plans, config)
+    """An independent C MuJoCo reference for ``cpu_rollout``, built from the model alone:
+    from keyframe 0's configuration (the model's qpos0 without one) with the plan's first
+    point, at rest; at every control tick the plan at the tick's start on
+    the planned servos and keyframe 0's ctrl on the others, the mocap bodies at
+    keyframe 0's pose, stepped one ``mj_step`` at a time. At each recorded frame's last
+    step (whose forward pass ``d`` holds after ``mj_step``): the fingertip sites, the
+    normal force by ``mj_contactForce`` of every contact between a fingertip's rigid body
+    and the object's (the bodies welded together, by ``body_weldid``), the effort and the
+    most contacts of one fingertip."""
     m = hand.mj_model
-    B, K, F = len(inputs.initial), config.num_frames, hand.num_fingertips
+    assert m.neq == 0  # no coupled joints to follow in these models
+    ctrl_dt, stride = options["ctrl_dt"], options["stride"]
+    substeps = int(round(ctrl_dt / m.opt.timestep))
+    ticks = int(np.ceil(options["horizon"] / ctrl_dt / stride)) * stride  # whole frames
+    B, K, F = plans.points.shape[0], ticks // stride, hand.num_fingertips
     out = dict(fingertips=np.zeros((B, K, F, 3)), contact=np.zeros((B, K, F)),
                effort=np.zeros((B, K)), most=0)  # fmt: skip
     for b in range(B):
+        plan_b = jax.tree.map(lambda x, b=b: np.asarray(x)[b], plans)
+        dtype = plan_b.points.dtype  # each tick's start, in the plan's dtype (as MJX's)
+        reference = lspb_jax.evaluate_numpy(
+            plan_b, np.arange(ticks, dtype=dtype) * dtype.type(ctrl_dt)
+        ).q
         d = mujoco.MjData(m)
-        mujoco.mj_setState(m, d, inputs.initial[b], mujoco.mjtState.mjSTATE_FULLPHYSICS)
-        for tick in range(config.num_ticks):
-            for _ in range(config.substeps):
-                mujoco.mj_setState(m, d, inputs.controls[b, tick], inputs.control_spec)
-                if m.nkey:
-                    d.mocap_pos[:] = m.key_mpos[0].reshape(-1, 3)
-                    d.mocap_quat[:] = m.key_mquat[0].reshape(-1, 4)
+        d.qpos[:] = m.key_qpos[0] if m.nkey else m.qpos0
+        d.qpos[hand.qpos_ids] = plan_b.points[0]
+        if m.nkey and m.nmocap:
+            d.mocap_pos[:] = m.key_mpos[0].reshape(-1, 3)
+            d.mocap_quat[:] = m.key_mquat[0].reshape(-1, 4)
+        for tick in range(ticks):
+            d.ctrl[:] = m.key_ctrl[0] if m.nkey else 0.0
+            d.ctrl[hand.actuator_ids] = reference[tick]
+            for _ in range(substeps):
                 mujoco.mj_step(m, d)
-            if (tick + 1) % config.stride:
+            if (tick + 1) % stride:
                 continue
-            k = (tick + 1) // config.stride - 1
+            k = (tick + 1) // stride - 1
             out["fingertips"][b, k] = d.site_xpos[hand.fingertip_site_ids]
             out["effort"][b, k] = np.sum(np.square(d.actuator_force))
             force, touching = np.zeros(6), np.zeros(F, int)
@@ -845,6 +875,7 @@ def test_a_plan_outside_a_joints_range_is_refused_by_name():
     scored = mjx_hand.Objective.create(starts_outside, task, backend="mujoco")(
         task.durations[None], task.accels[None]
     )
+    assert np.all(scored.feasible) and not np.any(scored.diverged)
     assert np.isfinite(scored.cost.total).all()
 
 
