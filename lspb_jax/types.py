@@ -55,8 +55,9 @@ class Plan(NamedTuple):
     segment_start_times: jax.Array
     """(..., S, J) start time of each segment [s]. After a closed blend (zero length:
     equal velocities on its two sides, as for a joint at rest) the line starts one ulp
-    later than its anchor time, so that a sample exactly at the via time takes the
-    blend: the same values, and the derivatives of a blend that any change opens."""
+    later than its anchor time (the smallest normal float after 0), where the next blend
+    leaves room, so that a sample exactly at the via time takes the blend: the same
+    values, and the derivatives of a blend that any change opens."""
     segment_accels: jax.Array
     """(..., S, J) acceleration on each segment [rad/s^2]."""
     anchor_times: jax.Array

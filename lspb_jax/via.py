@@ -240,11 +240,19 @@ def _plan_arrays(points, durations, accels, initial_velocity) -> Plan:
     # mean (equal to both, bit for bit), and the next line starting one ulp later, a
     # sample exactly at a closed blend takes it, with the derivative of an open one (the
     # line's is one side's). At the start the blend's velocity is the initial one.
-    closed = (blend_times[..., :-1, :] == 0) & (incoming[..., :-1, :] == velocities)
-    mean = 0.5 * (incoming[..., :-1, :] + velocities)
+    # (A blend whose time underflowed to 0 with a nonzero acceleration is not closed; a
+    # line with no room before the next blend keeps its start.)
+    closed = (
+        (blend_times[..., :-1, :] == 0)
+        & (blend_accels[..., :-1, :] == 0)
+        & (incoming[..., :-1, :] == velocities)
+    )
+    mean = incoming[..., :-1, :] + 0.5 * (velocities - incoming[..., :-1, :])  # no overflow
     interior = xp.where(closed[..., 1:, :], mean[..., 1:, :], incoming[..., 1:-1, :])
     blend_anchor_velocities = xp.concatenate([incoming[..., :1, :], interior, zero], axis=-2)
-    line_starts_after = xp.where(closed, _numerics.next_up(linear_starts), linear_starts)
+    later = _numerics.next_up(linear_starts)
+    room = later <= blend_starts[..., 1:, :]
+    line_starts_after = xp.where(closed & room, later, linear_starts)
     # Linear segments are anchored at their start, the end of the previous blend
     # (the first one also carries the distance covered at the initial velocity).
     start_drift = xp.concatenate(

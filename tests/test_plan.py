@@ -268,3 +268,43 @@ def test_plan_is_a_pytree_through_scan_and_vmap():
     assert float(total) == 4.0 and feasible.shape == (2, 2)
     durations = jax.vmap(lambda p: p.duration)(planned)
     np.testing.assert_array_equal(durations, [2.0, 2.0])
+
+
+def test_closed_blends_keep_the_segment_table_ordered_and_the_paths_agreeing():
+    """A closed blend (equal velocities on its sides) moves the next line's start one ulp
+    later, only where the next blend leaves room: segment durations stay >= 0 and the
+    real-time generator (which walks segment ends in order) agrees with evaluate. Cases
+    from a review: a closed blend before a line of zero length (the next blend at its
+    minimum acceleration), an underflowed blend time with a nonzero acceleration, and
+    velocities near the float32 limit, whose mean must not overflow."""
+    f32 = np.float32
+    moving = lspb_jax.plan(
+        np.array([[0.0], [0.5]], f32), np.array([1.0], f32), f32(1.0),
+        initial_velocity=np.array([1.0], f32),
+    )  # fmt: skip
+    via = lspb_jax.plan(
+        np.array([[0.0], [1.0], [2.0], [2.5]], f32), np.array([1.0, 1.0, 1.0], f32),
+        np.array([[100.0], [100.0], [1e3], [1.0]], f32),
+    )  # fmt: skip
+    for planned in (moving, via):
+        assert np.all(np.asarray(planned.segment_durations) >= 0)
+        t = np.concatenate([np.asarray(planned.anchor_times).reshape(-1), [0.0]]).astype(f32)
+        t = np.unique(t[t < float(planned.duration)])
+        direct = lspb_jax.evaluate(planned, t)
+        state = lspb_jax.realtime_init(planned)
+        for k, time in enumerate(t):  # the generator ticked at each time in turn
+            ticked, state = lspb_jax.realtime_step(planned, state, time)
+            np.testing.assert_array_equal(ticked.qdd, direct.qdd[k], err_msg=str(time))
+            np.testing.assert_array_equal(ticked.qd, direct.qd[k], err_msg=str(time))
+    tiny_motion = lspb_jax.plan(np.array([[0.0], [1e-30]], f32), np.array([1e10], f32), f32(1.0))
+    assert float(tiny_motion.peak_accel[0]) == 0.0
+    assert float(lspb_jax.evaluate(tiny_motion, f32(0.0)).qdd[0]) == 0.0
+    huge = jax.jit(lspb_jax.plan)(
+        np.array([[-3.2e38], [-1.6e38], [0.0], [1.6e38], [3.2e38]], f32),
+        np.array([10.0, 0.5, 0.5, 10.0], f32),
+        np.array([[1e37], [3.3e38], [1.0], [3.3e38], [1e37]], f32),
+    )
+    assert np.all(huge.feasible) and np.all(np.isfinite(np.asarray(huge.anchor_velocities)))
+    at_via = lspb_jax.evaluate(huge, huge.anchor_times[4, 0])
+    np.testing.assert_array_equal(at_via.q, [0.0])
+    np.testing.assert_array_equal(at_via.qd, [f32(3.2e38)])
