@@ -63,11 +63,3 @@ def next_up(x: Array) -> Array:
     held = jax.lax.stop_gradient(x) if xp is jnp else x
     up = xp.maximum(xp.nextafter(held, xp.inf), xp.finfo(held.dtype).tiny)
     return x + (up - held)  # exact: one ulp, or tiny - 0
-
-
-def accel_floor(dtype) -> float:
-    """The smallest acceleration the planner computes with: 1024 sqrt(tiny) (1.1e-16 in
-    float32, 1.5e-151 in float64). Below it ``1/a^2`` in a derivative overflows (and
-    ``0 x inf`` gives NaN for a joint at rest); a joint that moves needs
-    ``4|dq|/td^2``, so only a joint moving less than ``floor td^2 / 4`` sees it."""
-    return 1024.0 * float(np.sqrt(jnp.finfo(dtype).tiny))

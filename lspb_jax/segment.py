@@ -152,7 +152,7 @@ def _at_least_min(accel: jax.Array, distance: jax.Array, tf: jax.Array) -> jax.A
     A select, not ``jnp.maximum``: at a tie ``maximum`` splits the gradient
     half-and-half, which would halve d/d(accel) exactly at the minimum.
     """
-    minimum = jnp.maximum(4.0 * distance / jnp.square(tf), _numerics.accel_floor(accel.dtype))
+    minimum = 4.0 * distance / jnp.square(tf)
     return jnp.where(accel >= minimum, accel, minimum)
 
 

@@ -184,8 +184,6 @@ def _plan_arrays(points, durations, accels, initial_velocity) -> Plan:
     points = xp.where(points_ok, points, 0.0)
     durations = xp.where(durations_ok, durations, 1.0)
     accels = xp.where(accels_ok, accels, 1.0)
-    floor = _numerics.accel_floor(points.dtype)
-    accels = xp.where(accels >= floor, accels, floor)  # no 0 x inf in a derivative
     initial_velocity = xp.where(velocity_ok, initial_velocity, 0.0)
     v0 = initial_velocity[..., None, :]  # (..., 1, J)
 

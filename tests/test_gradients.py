@@ -188,36 +188,3 @@ def test_gradient_exact_at_minimum_accel(x64):
     jac = jax.jacfwd(f)(a_min)
     h = 1e-7
     np.testing.assert_allclose(jac, (f(a_min + h) - f(a_min)) / h, atol=1e-6)
-
-
-@pytest.mark.parametrize(
-    "dtype,accel", [(np.float32, 1e-19), (np.float32, 1e-30), (np.float64, 1e-154)]
-)
-def test_gradient_finite_for_a_resting_joint_at_a_tiny_acceleration(x64, dtype, accel):
-    """A joint at rest may take any positive acceleration; below about sqrt(tiny) the
-    derivative of |dq| / a (0 x 1/a^2, the square underflowed) was NaN, in the planner
-    and in the single segment. A resting joint's trajectory does not depend on its
-    acceleration: the derivative is 0."""
-    t = np.linspace(0.0, 4.0, 9).astype(dtype)
-    points = np.array([[0.0], [0.3], [0.3], [0.3], [0.6]], dtype)
-
-    def via(a):
-        accels = jnp.stack([10.0, 10.0, a, 10.0, 10.0]).astype(dtype)[:, None]
-        return jnp.sum(lspb_jax.evaluate(lspb_jax.plan(points, np.ones(4, dtype), accels), t).q)
-
-    def single(a):
-        return jnp.sum(lspb_jax.lspb(dtype(0.3), dtype(0.3), dtype(1.0), a, t[:5] / 4).q)
-
-    a = dtype(accel)
-    assert jax.grad(via)(a) == 0.0
-    assert jax.grad(single)(a) == 0.0
-    rest = lspb_jax.plan(points[1:3], np.ones(1, dtype), np.full((2, 1), a, dtype))
-    for g in jax.grad(
-        lambda p: jnp.sum(
-            lspb_jax.evaluate(
-                lspb_jax.plan(p, np.ones(1, dtype), np.full((2, 1), a, dtype)), t[:3]
-            ).q
-        )
-    )(points[1:3]):
-        assert np.all(np.isfinite(g))
-    assert np.all(rest.feasible)
