@@ -173,9 +173,9 @@ def tune(
             "derivatives through the rollout): use an Objective with backend='mjx' or 'auto' "
             "(tune always differentiates the MJX rollout, Objective.evaluate)"
         )
-    mjx_model = getattr(getattr(objective, "hand", None), "mjx_model", None)
-    if mjx_model is not None:
-        mjx_model()  # a ValueError saying why, where MJX cannot simulate the hand
+    hand = getattr(objective, "hand", None)
+    if hasattr(hand, "mjx_model"):
+        hand.mjx_model()  # a ValueError saying why, where MJX cannot simulate the hand
     durations = np.asarray(durations, np.float32)
     accels = np.asarray(accels, np.float32)
     if durations.ndim != 2:
@@ -245,7 +245,6 @@ def tune(
     reach = tuple(map(tuple, np.where(movable, point_range, 0.0).tolist()))
     # Each coordinate's bounds: its joint's range (Hand.joint_ranges), none for the palm's rise.
     bounds = np.full((J, 2), [-np.inf, np.inf])
-    hand = getattr(objective, "hand", None)
     if hand is not None:
         bounds[: hand.num_joints] = hand.joint_ranges
     ranges = (reach, tuple(map(tuple, bounds.tolist())))
