@@ -56,6 +56,16 @@ def safe_divide(num: Array, den: Array) -> Array:
     return xp.where(nonzero, num / xp.where(nonzero, den, 1.0), 0.0)
 
 
+def idle_standin(accel: Array, idle: Array) -> Array:
+    """``accel``, and 1.0 where ``idle``: where an acceleration changes nothing (a blend
+    of zero length whatever its value, e.g. a joint at rest), the planner computes on
+    this stand-in. The values are the same, and the derivative in the acceleration is its
+    true 0, where a tiny acceleration's ``1/a**2`` (inf once ``a**2`` underflows) would
+    give ``0 * inf = NaN``."""
+    xp = namespace(accel, idle)
+    return xp.where(idle, 1.0, accel)
+
+
 def next_up(x: Array) -> Array:
     """The next normal float above ``x >= 0``, with the derivative of ``x`` (nextafter
     has none). Not a subnormal: XLA on CPUs flushes those to zero."""

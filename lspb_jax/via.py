@@ -291,14 +291,22 @@ def _single_segment(displacement, duration, accels, tolerance):
     """
     xp = _numerics.namespace(displacement, duration, accels)
     distance = xp.abs(displacement)  # (..., 1, J)
+    # A joint that does not move: its accelerations change nothing (blend times 0), so
+    # they are computed on a stand-in (the same bits; a finite, zero derivative for any
+    # acceleration, where a tiny one's 1/a^2 would overflow into 0 x inf).
+    accels = _numerics.idle_standin(accels, distance == 0)
     start, end = accels[..., :1, :], accels[..., 1:, :]
     curvature = 0.5 / start + 0.5 / end
     discriminant = xp.square(duration) - 4.0 * curvature * distance
-    speed = 2.0 * distance / (duration + _numerics.safe_sqrt(discriminant))
+    root = duration + _numerics.safe_sqrt(discriminant)
+    speed = 2.0 * distance / root
+    # v = 2 dq / (...), not sign(dq) |v|: the same bits, and smooth through dq = 0, where
+    # sign(dq) would give the derivative 0 instead of 1 / td.
+    velocity = 2.0 * displacement / root
     blend_times = xp.concatenate([speed / start, speed / end], axis=-2)
     roots_ok = discriminant[..., 0, :] >= -tolerance * xp.square(duration[..., 0, :])
     direction = xp.sign(displacement)
-    return direction * speed, blend_times, roots_ok, direction, -direction
+    return velocity, blend_times, roots_ok, direction, -direction
 
 
 def _single_segment_moving(displacement, duration, accels, v0, tolerance):
@@ -316,6 +324,9 @@ def _single_segment_moving(displacement, duration, accels, v0, tolerance):
     signs are consistent is the solution.
     """
     xp = _numerics.namespace(displacement, duration, accels, v0)
+    # At rest throughout (v0 = 0, dq = 0), the accelerations change nothing: a stand-in,
+    # as in _single_segment.
+    accels = _numerics.idle_standin(accels, (v0 == 0) & (displacement == 0))
     start, end = accels[..., :1, :], accels[..., 1:, :]
     scale = xp.abs(v0) + xp.abs(displacement) / duration + _numerics.eps(duration.dtype)
     velocity = xp.zeros_like(displacement)
@@ -368,7 +379,9 @@ def _via_segments(displacement, durations, accels, v0, tolerance):
     velocities = xp.concatenate(
         [v0 + first_velocity, (displacement / durations)[..., 1:-1, :], last_velocity], axis=-2
     )
-    interior_times = xp.abs(velocities[..., 1:, :] - velocities[..., :-1, :]) / accels[..., 1:-1, :]
+    change = xp.abs(velocities[..., 1:, :] - velocities[..., :-1, :])
+    # A closed blend (no velocity change): its acceleration changes nothing (a stand-in).
+    interior_times = change / _numerics.idle_standin(accels[..., 1:-1, :], change == 0)
     blend_times = xp.concatenate([first_time, interior_times, last_time], axis=-2)
     start_sign = xp.sign(first_displacement)
     end_sign = -xp.sign(displacement[..., -1:, :])
@@ -382,7 +395,8 @@ def end_blend(displacement, duration, accel, tolerance):
     v = dq / (td - t/2). An infeasible t is clamped to td (always), so v stays finite.
     """
     xp = _numerics.namespace(displacement, duration, accel)
-    ratio = 2.0 * xp.abs(displacement) / accel
+    # No displacement: the blend is closed whatever the acceleration (a stand-in).
+    ratio = 2.0 * xp.abs(displacement) / _numerics.idle_standin(accel, displacement == 0)
     argument = xp.square(duration) - ratio
     blend = ratio / (duration + _numerics.safe_sqrt(argument))
     blend = xp.where(blend <= duration, blend, duration)

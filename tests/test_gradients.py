@@ -1,5 +1,7 @@
 """Gradients of evaluated trajectories: finite differences (of lspb_jax and of the reference), edge cases."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -128,8 +130,8 @@ def one_sided_differences(f, feasible, args, argnum, h=1e-7):
 
 @pytest.mark.parametrize("name,points,durations,accels", list(edge_cases()))
 def test_gradient_at_edges_is_a_one_sided_derivative(x64, name, points, durations, accels):
-    """At an edge (a zero displacement, a closed blend, the minimum acceleration, every
-    switch time sampled exactly), the derivatives are finite, of sane size, and each
+    """At an edge (a zero displacement, a closed blend, the minimum acceleration; every
+    switch time sampled exactly, and the times between), the derivatives are finite, of sane size, and each
     sample's is one of its one-sided float64 differences (or between them, at a kink)."""
     points, durations = np.asarray(points, np.float64), np.asarray(durations, np.float64)
     accels = np.broadcast_to(np.asarray(accels, np.float64), points.shape)
@@ -138,8 +140,11 @@ def test_gradient_at_edges_is_a_one_sided_derivative(x64, name, points, duration
     # Include every switch time exactly, t = 0 and t = duration (the lines' from their
     # anchors: after a closed blend the start is one ulp later, so a sample at the via
     # time takes the blend).
+    # And between them: inside each piece (a zero displacement's cruise, for one).
     switches = [planned.segment_start_times[0::2], planned.anchor_times[1::2]]
     t = jnp.concatenate([x.reshape(-1) for x in switches] + [jnp.array([0.0, planned.duration])])
+    ends = np.unique(np.asarray(t))
+    t = jnp.concatenate([t, jnp.asarray(0.5 * (ends[1:] + ends[:-1]))])
 
     def with_qdd(points, durations, accels):
         s = lspb_jax.evaluate(lspb_jax.plan(points, durations, accels), t)
@@ -188,3 +193,49 @@ def test_gradient_exact_at_minimum_accel(x64):
     jac = jax.jacfwd(f)(a_min)
     h = 1e-7
     np.testing.assert_allclose(jac, (f(a_min + h) - f(a_min)) / h, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "dtype,tiny",
+    [(np.float32, 1e-20), (np.float32, 1e-37), (np.float64, 1e-160), (np.float64, 1e-300)],
+)
+def test_a_still_joints_tiny_acceleration_changes_nothing(x64, dtype, tiny):
+    """A joint that does not move (joint 0) is feasible at any acceleration, and its
+    acceleration changes nothing: the samples and every derivative are those with an
+    acceleration of 1, and the derivative in it is exactly 0. (A tiny one's 1/a**2 used to
+    overflow, giving 0 x inf = NaN: float32 below 1e-19, float64 below about 1e-154.)"""
+    t = np.linspace(0.0, 3.0, 31).astype(dtype)
+
+    def loss(points, durations, accels, **options):
+        s = lspb_jax.evaluate(lspb_jax.plan(points, durations, accels, **options), t)
+        return jnp.sum(s.q) + jnp.sum(np.linspace(0.5, 2.0, 31).astype(dtype)[:, None] * s.qd)
+
+    cases = {
+        "two points": ([[0.2, 0.3], [0.2, 0.5]], {}),
+        "two points, moving start": ([[0.2, 0.3], [0.2, 0.5]], {"initial_velocity": [0.0, 0.4]}),
+        "via points": ([[0.2, 0.3], [0.2, 0.5], [0.2, 0.2], [0.2, -0.1]], {}),
+        "via points, exact": ([[0.2, 0.3], [0.2, 0.5], [0.2, 0.2], [0.2, -0.1]], {"exact": True}),
+    }
+    for name, (points, options) in cases.items():
+        points = np.asarray(points, dtype)
+        durations = np.full(len(points) - 1, 3.0 / (len(points) - 1), dtype)
+        options = {k: np.asarray(v, dtype) if k != "exact" else v for k, v in options.items()}
+        normal = np.full(points.shape, 30.0, dtype)
+        small = normal.copy()
+        small[:, 0] = tiny
+        f = jax.jit(jax.value_and_grad(functools.partial(loss, **options), argnums=(0, 1, 2)))
+        (value, grads), (want_value, want_grads) = (
+            f(points, durations, small),
+            f(points, durations, np.where(np.arange(2) == 0, 1.0, normal).astype(dtype)),
+        )
+        assert np.all(lspb_jax.plan(points, durations, small, **options).feasible), name
+        assert float(value) == float(want_value), name
+        assert np.all(np.asarray(grads[2])[:, 0] == 0.0), (name, grads[2])
+        for got, want in zip(grads, want_grads, strict=True):
+            assert np.all(np.isfinite(got)), (name, got)
+            np.testing.assert_array_equal(got, want, err_msg=name)
+
+    segment = jax.jit(jax.grad(lambda a: jnp.sum(jnp.stack(lspb_jax.lspb(0.2, 0.2, 3.0, a, t)))))
+    assert float(segment(dtype(tiny))) == 0.0
+    blend = jax.jit(jax.grad(lambda a: lspb_jax.blend_time(0.2, 0.2, 3.0, a)))
+    assert float(blend(dtype(tiny))) == 0.0
