@@ -57,13 +57,33 @@ def safe_divide(num: Array, den: Array) -> Array:
 
 
 def idle_standin(accel: Array, idle: Array) -> Array:
-    """``accel``, and 1.0 where ``idle``: where an acceleration changes nothing (a blend
-    of zero length whatever its value, e.g. a joint at rest), the planner computes on
-    this stand-in. The values are the same, and the derivative in the acceleration is its
-    true 0, where a tiny acceleration's ``1/a**2`` (inf once ``a**2`` underflows) would
-    give ``0 * inf = NaN``."""
+    """``accel``, and 1.0 where ``idle``: for a term whose every use is multiplied by a zero
+    displacement there (a joint at rest), so the value is the same, and a tiny
+    acceleration's infinite ``d(1/a)`` cannot meet that zero as ``0 * inf = NaN``."""
     xp = namespace(accel, idle)
     return xp.where(idle, 1.0, accel)
+
+
+@jax.custom_jvp
+def _divide(num: Array, den: Array) -> Array:
+    return num / den
+
+
+@_divide.defjvp
+def _divide_jvp(primals, tangents):
+    num, den = primals
+    d_num, d_den = tangents
+    out = num / den
+    # (d_num - out d_den) / den: at num = 0 the second term is 0, where JAX's own rule,
+    # d_den num / den**2, is 0 * inf = NaN once den**2 underflows (a tiny acceleration).
+    return out, (d_num - out * d_den) / den
+
+
+def divide(num: Array, den: Array) -> Array:
+    """``num / den`` (the same bits), with the derivative written as
+    ``(d_num - (num/den) d_den) / den``: finite for a zero numerator over a tiny
+    denominator, and no ``1/den**2`` to overflow."""
+    return _divide(num, den) if namespace(num, den) is jnp else num / den
 
 
 def next_up(x: Array) -> Array:

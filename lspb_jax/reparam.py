@@ -80,7 +80,8 @@ def accel_bounds(
     rho = blend_fraction
     end_bounds = 2.0 * distance / (jnp.square(td) * rho * (2.0 - rho))
     ends = jnp.concatenate([end_bounds[..., :1, :], end_bounds[..., -1:, :]], axis=-2)
-    if end_accels is None:
+    own_bounds = end_accels is None
+    if own_bounds:
         end_accels = ends
     end_accels = jnp.broadcast_to(end_accels, ends.shape)
     # A zero end acceleration (its own bound, for a joint at rest over the end segment)
@@ -94,6 +95,18 @@ def accel_bounds(
     (_, last_velocity), _ = end_blend(
         displacement[..., -1:, :], td[..., -1:, :], end_accels[..., 1:, :], tolerance
     )
+    if own_bounds:
+        # At its own bound an end blend is rho td long, so its line velocity is
+        # dq / (td (1 - rho/2)), smooth through dq = 0, where the blend's |dq| / bound is
+        # 0/0 (its stand-in above cuts dq's link to the bound): the values as computed
+        # (the same bits: closed + (v - closed) is exact, v and closed being this close),
+        # the derivative from the closed form.
+        def smooth(velocity, dq, duration):
+            closed = dq / (duration * (1.0 - 0.5 * rho))
+            return closed + jax.lax.stop_gradient(velocity - closed)
+
+        first_velocity = smooth(first_velocity, displacement[..., :1, :], td[..., :1, :])
+        last_velocity = smooth(last_velocity, displacement[..., -1:, :], td[..., -1:, :])
     velocities = jnp.concatenate(
         [first_velocity, (displacement / td)[..., 1:-1, :], last_velocity], axis=-2
     )

@@ -140,9 +140,8 @@ def _blend(distance: jax.Array, tf: jax.Array, accel: jax.Array) -> tuple[jax.Ar
     and exactly 0 for zero displacement.
     """
     accel = _at_least_min(accel, distance, tf)
-    # No displacement: t_b = 0 whatever the acceleration, computed on a stand-in (the
-    # same value; the derivative 0, not a tiny one's 0 x inf). a = 0 only when |dq| = 0.
-    ratio = distance / _numerics.idle_standin(accel, (distance == 0) | (accel <= 0))
+    accel_safe = jnp.where(accel > 0, accel, 1.0)  # a = 0 only when |dq| = 0
+    ratio = _numerics.divide(distance, accel_safe)  # finite d/da for a tiny a at rest
     denominator = 0.5 * tf + _numerics.safe_sqrt(0.25 * jnp.square(tf) - ratio)
     return ratio / denominator, denominator
 

@@ -291,19 +291,19 @@ def _single_segment(displacement, duration, accels, tolerance):
     """
     xp = _numerics.namespace(displacement, duration, accels)
     distance = xp.abs(displacement)  # (..., 1, J)
-    # A joint that does not move: its accelerations change nothing (blend times 0), so
-    # they are computed on a stand-in (the same bits; a finite, zero derivative for any
-    # acceleration, where a tiny one's 1/a^2 would overflow into 0 x inf).
-    accels = _numerics.idle_standin(accels, distance == 0)
     start, end = accels[..., :1, :], accels[..., 1:, :]
-    curvature = 0.5 / start + 0.5 / end
+    # A joint that does not move: the curvature only meets its zero distance (a stand-in,
+    # see _numerics.idle_standin; the same bits).
+    still = _numerics.idle_standin(accels, distance == 0)
+    curvature = 0.5 / still[..., :1, :] + 0.5 / still[..., 1:, :]
     discriminant = xp.square(duration) - 4.0 * curvature * distance
     root = duration + _numerics.safe_sqrt(discriminant)
     speed = 2.0 * distance / root
     # v = 2 dq / (...), not sign(dq) |v|: the same bits, and smooth through dq = 0, where
     # sign(dq) would give the derivative 0 instead of 1 / td.
     velocity = 2.0 * displacement / root
-    blend_times = xp.concatenate([speed / start, speed / end], axis=-2)
+    divide = _numerics.divide
+    blend_times = xp.concatenate([divide(speed, start), divide(speed, end)], axis=-2)
     roots_ok = discriminant[..., 0, :] >= -tolerance * xp.square(duration[..., 0, :])
     direction = xp.sign(displacement)
     return velocity, blend_times, roots_ok, direction, -direction
@@ -324,10 +324,11 @@ def _single_segment_moving(displacement, duration, accels, v0, tolerance):
     signs are consistent is the solution.
     """
     xp = _numerics.namespace(displacement, duration, accels, v0)
-    # At rest throughout (v0 = 0, dq = 0), the accelerations change nothing: a stand-in,
-    # as in _single_segment.
-    accels = _numerics.idle_standin(accels, (v0 == 0) & (displacement == 0))
-    start, end = accels[..., :1, :], accels[..., 1:, :]
+    # At rest throughout (v0 = 0, dq = 0) the quadratic's terms in the accelerations only
+    # meet zeros, and its root's derivatives do not depend on them: a stand-in (see
+    # _numerics.idle_standin; the same bits).
+    still = _numerics.idle_standin(accels, (v0 == 0) & (displacement == 0))
+    start, end = still[..., :1, :], still[..., 1:, :]
     scale = xp.abs(v0) + xp.abs(displacement) / duration + _numerics.eps(duration.dtype)
     velocity = xp.zeros_like(displacement)
     found = xp.zeros(displacement.shape, bool)
@@ -356,7 +357,11 @@ def _single_segment_moving(displacement, duration, accels, v0, tolerance):
         velocity = xp.where(take, candidate, velocity)
         found = found | consistent
     change = velocity - v0
-    blend_times = xp.concatenate([xp.abs(change) / start, xp.abs(velocity) / end], axis=-2)
+    start, end = accels[..., :1, :], accels[..., 1:, :]
+    divide = _numerics.divide
+    blend_times = xp.concatenate(
+        [divide(xp.abs(change), start), divide(xp.abs(velocity), end)], axis=-2
+    )
     return velocity, blend_times, found[..., 0, :], xp.sign(change), -xp.sign(velocity)
 
 
@@ -380,8 +385,7 @@ def _via_segments(displacement, durations, accels, v0, tolerance):
         [v0 + first_velocity, (displacement / durations)[..., 1:-1, :], last_velocity], axis=-2
     )
     change = xp.abs(velocities[..., 1:, :] - velocities[..., :-1, :])
-    # A closed blend (no velocity change): its acceleration changes nothing (a stand-in).
-    interior_times = change / _numerics.idle_standin(accels[..., 1:-1, :], change == 0)
+    interior_times = _numerics.divide(change, accels[..., 1:-1, :])
     blend_times = xp.concatenate([first_time, interior_times, last_time], axis=-2)
     start_sign = xp.sign(first_displacement)
     end_sign = -xp.sign(displacement[..., -1:, :])
@@ -395,8 +399,7 @@ def end_blend(displacement, duration, accel, tolerance):
     v = dq / (td - t/2). An infeasible t is clamped to td (always), so v stays finite.
     """
     xp = _numerics.namespace(displacement, duration, accel)
-    # No displacement: the blend is closed whatever the acceleration (a stand-in).
-    ratio = 2.0 * xp.abs(displacement) / _numerics.idle_standin(accel, displacement == 0)
+    ratio = _numerics.divide(2.0 * xp.abs(displacement), accel)
     argument = xp.square(duration) - ratio
     blend = ratio / (duration + _numerics.safe_sqrt(argument))
     blend = xp.where(blend <= duration, blend, duration)

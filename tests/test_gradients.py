@@ -239,3 +239,28 @@ def test_a_still_joints_tiny_acceleration_changes_nothing(x64, dtype, tiny):
     assert float(segment(dtype(tiny))) == 0.0
     blend = jax.jit(jax.grad(lambda a: lspb_jax.blend_time(0.2, 0.2, 3.0, a)))
     assert float(blend(dtype(tiny))) == 0.0
+
+
+def test_blend_times_at_zero_displacement_have_one_sided_derivatives(x64):
+    """A blend time where nothing moves, t_b = |v| / a, has a kink: its derivative in the
+    points is one of its one-sided float64 differences (+-1 / (a td) for one segment), or
+    between them, and is scaled by the acceleration (not by a stand-in for it)."""
+    segment = jax.jit(lambda q: jnp.atleast_1d(lspb_jax.blend_time(q[0], q[1], 1.0, 2.0)))
+    cases = [("blend_time", segment, (np.array([0.5, 0.5]),), lambda q: True)]
+    for points, accel in (([[0.5], [0.5]], 2.0), ([[0.2], [0.2], [0.2], [0.7]], 4.0)):
+        durations = np.ones(len(points) - 1)
+        blend_times = jax.jit(
+            lambda p, d=durations, a=accel: lspb_jax.plan(p, d, a).blend_times.reshape(-1)
+        )
+        flags = jax.jit(lambda p, d=durations, a=accel: jnp.all(lspb_jax.plan(p, d, a).feasible))
+        cases.append((f"plan, n={len(points)}", blend_times, (np.array(points),), flags))
+    for name, f, args, feasible in cases:
+        jac = np.asarray(jax.jacfwd(f)(*args)).reshape(len(f(*args)), -1)
+        sides = one_sided_differences(f, lambda *a, ok=feasible: bool(ok(*a)), args, 0)
+        sides = sides.reshape(2, *jac.shape)
+        assert np.all(np.isfinite(sides)), name
+        for index in np.ndindex(*jac.shape):
+            pair, tol = sides[(slice(None), *index)], 1e-5 * (1 + np.max(np.abs(sides)))
+            near_one = np.min(np.abs(pair - jac[index])) <= tol
+            between = pair.min() - tol <= jac[index] <= pair.max() + tol
+            assert near_one or between, (name, index, jac[index], pair)

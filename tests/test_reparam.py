@@ -121,6 +121,23 @@ def test_gradients_with_joints_at_rest_match_finite_differences(x64):
         np.testing.assert_allclose(
             jacobian[..., i], want, rtol=1e-5, atol=1e-6 * (1 + np.abs(want).max())
         )
+    # And in the points of joints 1 and 2 (joint 0's |dq| kink is 1e-9 away, inside the
+    # step): joint 1 still over the last segment, where the end blend at its own bound
+    # (0/0) used to cut dq's link to the bound (d/dq was 1/td, not 1/(td (1 - rho/2)));
+    # the interior bounds are smooth there (the end bounds, 2|dq|/..., have a kink).
+    by_points = jax.jit(lambda p: lspb_jax.accel_bounds(p, durations))
+    jacobian = np.asarray(jax.jacfwd(by_points)(points))
+    for index in np.ndindex(points.shape[0], 2):
+        index = (index[0], index[1] + 1)
+        step = np.zeros_like(points)
+        step[index] = h
+        want = (np.asarray(by_points(points + step)) - np.asarray(by_points(points - step))) / (
+            2 * h
+        )
+        np.testing.assert_allclose(
+            jacobian[(slice(1, -1), ..., *index)], want[1:-1], rtol=1e-5,
+            atol=1e-6 * (1 + np.abs(want).max()), err_msg=str(index),
+        )  # fmt: skip
 
 
 def test_eager_calls_run_one_program_per_shape_and_still_check_arguments():
