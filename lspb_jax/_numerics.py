@@ -57,11 +57,14 @@ def safe_divide(num: Array, den: Array) -> Array:
 
 
 def idle_standin(accel: Array, idle: Array) -> Array:
-    """``accel``, and 1.0 where ``idle``: for a term whose every use is multiplied by a zero
-    displacement there (a joint at rest), so the value is the same, and a tiny
-    acceleration's infinite ``d(1/a)`` cannot meet that zero as ``0 * inf = NaN``."""
+    """``accel``, and 1.0 where ``idle`` and so small that ``1/accel**2`` overflows: for a
+    term whose every use is multiplied by a zero displacement there (a joint at rest), so
+    the value is the same, and such an acceleration's infinite ``d(1/a)`` cannot meet that
+    zero as ``0 * inf = NaN``. Larger accelerations are kept (their second derivatives
+    at rest depend on them)."""
     xp = namespace(accel, idle)
-    return xp.where(idle, 1.0, accel)
+    small = 4.0 / np.sqrt(xp.finfo(accel.dtype).max)  # below: (1/a)/a overflows
+    return xp.where(idle & (accel < small), 1.0, accel)
 
 
 @jax.custom_jvp

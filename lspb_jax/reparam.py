@@ -98,9 +98,11 @@ def accel_bounds(
     if own_bounds:
         # At its own bound an end blend is rho td long, so its line velocity is
         # dq / (td (1 - rho/2)), smooth through dq = 0, where the blend's |dq| / bound is
-        # 0/0 (its stand-in above cuts dq's link to the bound): the values as computed
-        # (the same bits: closed + (v - closed) is exact, v and closed being this close),
-        # the derivative from the closed form.
+        # 0/0 (its stand-in above cuts dq's link to the bound): the values as computed,
+        # the derivative from the closed form. closed + (v - closed) is v, bit for bit,
+        # v and closed being this close, except where v - closed is subnormal (|v| below
+        # about 1e-31 in float32, 1e-292 in float64), which XLA flushes to 0: one ulp.
+        # (A select on dq == 0 instead changed XLA's fusion and the bits elsewhere.)
         def smooth(velocity, dq, duration):
             closed = dq / (duration * (1.0 - 0.5 * rho))
             return closed + jax.lax.stop_gradient(velocity - closed)

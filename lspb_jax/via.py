@@ -292,8 +292,8 @@ def _single_segment(displacement, duration, accels, tolerance):
     xp = _numerics.namespace(displacement, duration, accels)
     distance = xp.abs(displacement)  # (..., 1, J)
     start, end = accels[..., :1, :], accels[..., 1:, :]
-    # A joint that does not move: the curvature only meets its zero distance (a stand-in,
-    # see _numerics.idle_standin; the same bits).
+    # A joint that does not move: the curvature only meets its zero distance (a stand-in
+    # for a tiny acceleration, see _numerics.idle_standin; the same bits).
     still = _numerics.idle_standin(accels, distance == 0)
     curvature = 0.5 / still[..., :1, :] + 0.5 / still[..., 1:, :]
     discriminant = xp.square(duration) - 4.0 * curvature * distance
@@ -325,8 +325,8 @@ def _single_segment_moving(displacement, duration, accels, v0, tolerance):
     """
     xp = _numerics.namespace(displacement, duration, accels, v0)
     # At rest throughout (v0 = 0, dq = 0) the quadratic's terms in the accelerations only
-    # meet zeros, and its root's derivatives do not depend on them: a stand-in (see
-    # _numerics.idle_standin; the same bits).
+    # meet zeros, and its root's first derivatives do not depend on them: a stand-in for a
+    # tiny acceleration (see _numerics.idle_standin; the same bits).
     still = _numerics.idle_standin(accels, (v0 == 0) & (displacement == 0))
     start, end = still[..., :1, :], still[..., 1:, :]
     scale = xp.abs(v0) + xp.abs(displacement) / duration + _numerics.eps(duration.dtype)

@@ -264,3 +264,27 @@ def test_blend_times_at_zero_displacement_have_one_sided_derivatives(x64):
             near_one = np.min(np.abs(pair - jac[index])) <= tol
             between = pair.min() - tol <= jac[index] <= pair.max() + tol
             assert near_one or between, (name, index, jac[index], pair)
+
+
+def test_second_derivatives_at_rest_are_one_sided(x64):
+    """At a joint at rest (two points, from rest or from a zero initial velocity) the
+    second derivative of the cruise velocity in the end point is one of the one-sided
+    differences of the first derivative, or between them: the accelerations enter it
+    (a stand-in for them at rest, kept only for tiny ones, would not)."""
+    h = 1e-6
+    for options in ({}, {"initial_velocity": np.zeros(1)}):
+
+        def velocity(q1, options=options):
+            points = jnp.stack([jnp.array([0.2]), jnp.atleast_1d(q1)])
+            return lspb_jax.plan(points, np.ones(1), 4.0, **options).linear_velocities[0, 0]
+
+        first, second = jax.grad(velocity), jax.grad(jax.grad(velocity))
+        at = 0.2
+        sides = np.array(
+            [(first(at + h) - first(at)) / h, (first(at) - first(at - h)) / h], np.float64
+        )
+        got, tol = float(second(at)), 1e-4 * (1 + np.max(np.abs(sides)))
+        assert np.all(np.isfinite(sides)) and abs(sides[0] - sides[1]) > 0.1, sides  # a kink
+        near_one = np.min(np.abs(sides - got)) <= tol
+        between = sides.min() - tol <= got <= sides.max() + tol
+        assert near_one or between, (options, got, sides)
