@@ -233,28 +233,56 @@ def _hand_and_task(model, durations):
     return hand, task
 
 
-PICK_WEIGHTS = {"reach": 1e4}
-"""The pick task's cost weights over the defaults: the reach term on (the rest as
-mjx_hand.DEFAULT_WEIGHTS)."""
+PICK_WEIGHTS = {"reach": 1e4, "contact": 0.1}
+"""The pick task's cost weights over the defaults (the rest as mjx_hand.DEFAULT_WEIGHTS):
+the reach term on, and the contact term at a tenth, since with each object's own grasp its
+force-band penalty varied most between timings and did not predict holding
+(BENCHMARKS.md section 15)."""
+
+
+GRASPS = ("perceived", "where-it-lies", "nominal")
+
+
+def add_grasp_argument(p) -> None:
+    """``--grasp``: how the pick task's grasp meets each randomized object."""
+    p.add_argument("--grasp", choices=GRASPS, default="perceived",
+                   help="perceived (default): each object's grasp planned for its size, the palm "
+                        "over it (mjx_hand.object_grasps); where-it-lies: for its size and place, "
+                        "from the palm's place; nominal: the one grasp of the nominal object")  # fmt: skip
 
 
 def pick_setup(args, objects: int, held_out: int):
     """The hand, its pick task (:func:`mjx_hand.pick_task`), the objective on ``objects``
-    training objects (smooth cost, ``PICK_WEIGHTS``) and ``held_out`` held-out objects."""
+    training objects (smooth cost, ``PICK_WEIGHTS``) and the same objective on ``held_out``
+    held-out objects, each object with its own grasp as ``args.grasp`` says."""
     import mjx_hand
 
     hand = load_hand(args.model)
-    task = mjx_hand.pick_task(
-        hand, **({} if not args.lift_height else {"lift_height": args.lift_height})
-    )
+    options = {} if not args.lift_height else {"lift_height": args.lift_height}
+    task = mjx_hand.pick_task(hand, **options)
+    training = mjx_hand.sample_objects(objects, seed=args.seed)
+    held = mjx_hand.held_out_objects(held_out, seed=args.seed)
+    grasp = getattr(args, "grasp", "perceived")
+    if grasp == "nominal":
+        on, held_on = {"objects": training}, {"objects": held}
+    else:
+
+        def grasps(objects):
+            return mjx_hand.object_grasps(hand, objects, centre=grasp == "perceived", **options)
+
+        on, held_on = {"grasps": grasps(training)}, {"grasps": grasps(held)}
     objective = mjx_hand.Objective.create(
-        hand, task, planned_lift=True, objects=mjx_hand.sample_objects(objects, seed=args.seed),
+        hand, task, planned_lift=True, **on,
         smooth=True, weights=PICK_WEIGHTS,
         backend=args.backend,
         max_duration=1.5 * float(np.sum(task.durations)),
         **({} if args.hold is None else {"hold": args.hold}),
     )  # fmt: skip
-    return hand, task, objective, mjx_hand.held_out_objects(held_out, seed=args.seed)
+    if grasp == "nominal":
+        held_objective = objective.with_objects(held_on["objects"])
+    else:
+        held_objective = objective.with_grasps(held_on["grasps"])
+    return hand, task, objective, held_objective
 
 
 def mjx_loss(objective):

@@ -79,6 +79,7 @@ def main(argv=None):
                         "of running the reference again (to split methods over several runs)")  # fmt: skip
     p.add_argument("--directions", type=int, default=2,
                    help="random directions of the gradient-vs-central-difference probe (0: off)")  # fmt: skip
+    _common.add_grasp_argument(p)
     args = p.parse_args(argv)
     _common.check_gradient_options(p, args)
     folder = _common.start(args)
@@ -102,7 +103,7 @@ def run(args, folder):
     reference_budget = args.reference or (128 if quick else 2048)
     regimes = [r.strip() for r in args.regimes.split(",") if r.strip()]
     chosen = {m.strip() for m in args.methods.split(",")}
-    _, task, objective, held_out = _common.pick_setup(args, count, held_count)
+    _, task, objective, held_objective = _common.pick_setup(args, count, held_count)
     print(f"task: pick and lift, {objective.num_steps} physics steps per rollout, {count} objects")
     metrics = {
         "budget_settings_per_seed": budget, "objects": count, "held_out": held_count,
@@ -182,7 +183,7 @@ def run(args, folder):
         _common.write_json(os.path.join(folder, "metrics.json"), metrics)
         plot(folder, regime, results, best, count)
     metrics["held_out_success"] = held_out_table(
-        objective.with_objects(held_out), task, metrics["regimes"], decode_jit
+        held_objective, task, metrics["regimes"], decode_jit
     )
     _common.save_arrays(os.path.join(folder, "curves.npz"), **arrays)
     return metrics

@@ -4,10 +4,19 @@
    lifted grasp, one LSPB plan whose 13th coordinate is the palm's rise, so
    the lift's blends set how hard the held object is accelerated. Inverse
    kinematics in C MuJoCo (no compile).
-2. Tuning on ``--objects`` randomized training objects (radius +-20%, mass
-   x0.5-2, friction 0.4-1.0, placement +-1 cm): every segment duration and
-   blend acceleration (the full space of :class:`mjx_hand.search.Space`,
-   55 coordinates on the embedded hand), by ``--method``:
+2. Randomized objects (radius +-20%, mass x0.5-2, friction 0.4-1.0, placement
+   +-1 cm), each met with its own grasp (``--grasp perceived``, the default:
+   :func:`mjx_hand.object_grasps`, the task solved again for the object's
+   size with the palm over it, as a grasp planned from a measured object; its
+   mass and friction stay unknown). ``--grasp nominal`` gives every object the
+   nominal object's grasp, which holds under half of them whatever the timing
+   (BENCHMARKS.md section 12).
+3. Tuning on ``--objects`` training objects, over ``--space``: ``2d`` (the
+   default: one time scale for every duration, one blend factor for every
+   acceleration) or ``full`` (every duration and blend acceleration, 55
+   coordinates on the embedded hand, which fits the training objects and
+   loses held-out ones at this budget: BENCHMARKS.md section 15), by
+   ``--method``:
 
    - ``cem`` (default): the cross-entropy method on forward rollouts, which
      reached lower costs than gradient descent for the same budget on this
@@ -16,7 +25,7 @@
      (:func:`mjx_hand.search.gradient_descent`); its ``value_and_grad``
      compiles for about 6-10 minutes on a 2-core CPU.
 
-3. The default timing (the task's durations, blends at twice the sufficient
+4. The default timing (the task's durations, blends at twice the sufficient
    bound) and the tuned one on ``--held-out`` objects never used in tuning:
    success (the object still held after the lift, drift <= 5 mm), cost,
    duration.
@@ -24,7 +33,8 @@
 Output in results/demo/<timestamp>/: metrics.json, tuning.png (best cost
 against rollouts), plans.png (the two plans' q, qd, qdd).
 
-    python experiments/demo.py [--method cem|gradient] [--budget 192] [--objects 8]
+    python experiments/demo.py [--method cem|gradient] [--space 2d|full] [--budget 192]
+                               [--objects 16] [--grasp perceived|where-it-lies|nominal]
 """
 
 from __future__ import annotations
@@ -54,8 +64,12 @@ def main(argv=None):
                         "antithetic perturbations of width --sigma in logit(u) (0: off)")  # fmt: skip
     p.add_argument("--sigma", type=float, default=0.25,
                    help="the perturbations' standard deviation in logit(u)")  # fmt: skip
-    p.add_argument("--objects", type=int, default=None, help="training objects (default 8; 2)")
+    p.add_argument("--space", choices=("2d", "full"), default="2d",
+                   help="what is tuned: 2d (default), one time scale and one blend factor for "
+                        "all; full, every duration and blend acceleration")  # fmt: skip
+    p.add_argument("--objects", type=int, default=None, help="training objects (default 16; 2)")
     p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 64; 8)")
+    _common.add_grasp_argument(p)
     args = p.parse_args(argv)
     _common.check_gradient_options(p, args)
     folder = _common.start(args)
@@ -64,10 +78,10 @@ def main(argv=None):
     from mjx_hand import search
 
     budget = args.budget or (32 if args.quick else 192)
-    count = args.objects or (2 if args.quick else 8)
+    count = args.objects or (2 if args.quick else 16)
     held_count = args.held_out or (8 if args.quick else 64)
-    _, task, objective, held_out = _common.pick_setup(args, count, held_count)
-    space = search.Space(task.points, task.durations, "full")
+    _, task, objective, held_objective = _common.pick_setup(args, count, held_count)
+    space = search.Space(task.points, task.durations, args.space)
     space.check()
     forward = _common.UnitForward(objective, space)
     setup_s = clock()
@@ -90,7 +104,7 @@ def main(argv=None):
           flush=True)  # fmt: skip
 
     started = clock()
-    held = _common.UnitForward(objective.with_objects(held_out), space)
+    held = _common.UnitForward(held_objective, space)
     tuned = forward.decode(tuned_u[None])
     durations = np.concatenate([task.durations[None], tuned[0]])  # default, tuned
     accels = np.concatenate([task.accels[None], tuned[1]])
@@ -99,6 +113,7 @@ def main(argv=None):
     for i, label in enumerate(("default", "tuned")):
         rows[label] = {
             "duration": float(np.sum(durations[i])),
+            "durations": [float(x) for x in durations[i]],
             "training_cost": float(train.cost.total[i]),
             "training_success": float(train.success[i]),
             "held_out_cost": float(test.cost.total[i]),
@@ -119,6 +134,8 @@ def main(argv=None):
 
     metrics = {
         "method": args.method,
+        "grasp": args.grasp,
+        "space": args.space,
         "rows": rows,
         "objects": count,
         "held_out": held_count,

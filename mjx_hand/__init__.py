@@ -23,7 +23,7 @@ from mjx_hand.objects import Objects, held_out_objects, nominal_objects, sample_
 from mjx_hand.rollout import Rollout, rollout
 from mjx_hand.scene import scene
 from mjx_hand.sweep import Axis, SweepResult, sweep
-from mjx_hand.task import Task, default_task, pick_task
+from mjx_hand.task import Grasps, Task, default_task, object_grasps, pick_task
 from mjx_hand.tune import TuneResult, tune
 
 __all__ = [
@@ -34,6 +34,7 @@ __all__ = [
     "TERMS",
     "Cost",
     "Evaluation",
+    "Grasps",
     "Hand",
     "IKResult",
     "Objective",
@@ -50,6 +51,7 @@ __all__ = [
     "grasp_cost",
     "held_out_objects",
     "nominal_objects",
+    "object_grasps",
     "pick_task",
     "rollout",
     "sample_objects",

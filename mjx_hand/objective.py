@@ -29,6 +29,18 @@ flagged (``feasible`` False), as is one with an infeasible joint; their cost
 is ``infeasible_penalty`` with zero gradient, and other elements are
 unaffected.
 
+With ``grasps`` (:func:`mjx_hand.object_grasps`) each variant has its own grasp,
+planned for its object as perceived: variant ``m`` of a setting runs that
+setting's durations on ``points + (grasps.points[m] - Objective.points)``, its
+fingertip targets are ``grasps.targets[m]``, and each acceleration keeps its
+margin over its sufficient bound (:func:`lspb_jax.accel_bounds`; the interior
+ones at the plan's own end accelerations, as :func:`lspb_jax.accels_from_params`)
+on the plan it is on: ``a + bound_m - bound`` (below the bound
+``a * bound_m / bound``, and ``a`` where ``bound_m`` is 0: that blend changes no
+velocity). So a setting at or above the bounds is feasible on every variant, and
+:class:`mjx_hand.search.Space`'s settings are. A setting is feasible when every
+variant's plan is.
+
 Dimensions: ``B`` batch, ``n`` via points, ``J`` actuated joints, ``F``
 fingertips.
 """
@@ -65,7 +77,7 @@ from mjx_hand.cpu_rollout import cpu_rollout, cpu_values_per_step
 from mjx_hand.model import Hand, mjx
 from mjx_hand.objects import Objects, check_objects, object_geom, object_sizes
 from mjx_hand.rollout import rollout
-from mjx_hand.task import Task
+from mjx_hand.task import Grasps, Task
 
 
 class Evaluation(NamedTuple):
@@ -116,6 +128,8 @@ class Objective:
     """Object variants every setting is rolled out on (see the module doc)."""
     success_drift: float = 0.005
     """Largest drift [m] of a held object, for ``Evaluation.success``."""
+    grasps: Grasps | None = None
+    """Each object variant's own grasp (see the module doc); its ``objects`` are ``objects``."""
 
     def __post_init__(self):
         # Bad fields fail here, naming the field and its bound, not at the first call.
@@ -161,6 +175,28 @@ class Objective:
         check_options(**options)
         if self.objects is not None:
             check_objects(self.objects)
+        if self.grasps is not None:
+            self._check_grasps()
+
+    def _check_grasps(self) -> None:
+        g = self.grasps
+        if self.objects is None or self.objects.digest() != g.objects.digest():
+            raise ValueError(
+                "grasps are for grasps.objects, which must be the objective's objects "
+                "(Objective.create(..., grasps=g) sets them; with_grasps(g) changes both)"
+            )
+        M, (n, J), F = g.objects.count, np.shape(self.points), self.hand.num_fingertips
+        for name, value, shape in (
+            ("points", g.points, (M, n, J)),
+            ("targets", g.targets, (M, F, 3)),
+        ):
+            if np.shape(value) != shape:
+                raise ValueError(
+                    f"grasps.{name} has shape {np.shape(value)}; expected {shape} ({M} variants, "
+                    "as the objective's " + ("via points)" if name == "points" else "fingertips)")
+                )
+            _validate.check_finite(f"grasps.{name}", np.asarray(value))
+        check_points(self.hand, np.asarray(g.points), "grasps.points")
 
     @classmethod
     def create(
@@ -226,6 +262,8 @@ class Objective:
             )
         cost_options = tuple(sorted((k, v) for k, v in options.items() if k not in fields))
         known = {k: v for k, v in options.items() if k in fields}
+        if known.get("grasps") is not None and known.get("objects") is None:
+            known["objects"] = known["grasps"].objects
         return cls(
             hand=hand,
             points=points,
@@ -238,7 +276,16 @@ class Objective:
 
     def with_objects(self, objects: Objects | None) -> Objective:
         """This objective on other object variants (held-out ones, say)."""
+        if self.grasps is not None:
+            raise ValueError(
+                "this objective plans each variant's own grasp: give the new variants theirs, "
+                "with_grasps(mjx_hand.object_grasps(hand, objects))"
+            )
         return dataclasses.replace(self, objects=objects)
+
+    def with_grasps(self, grasps: Grasps) -> Objective:
+        """This objective on ``grasps.objects``, each variant with its own grasp."""
+        return dataclasses.replace(self, objects=grasps.objects, grasps=grasps)
 
     @property
     def num_variants(self) -> int:
@@ -383,23 +430,44 @@ class Objective:
         objects = self._variants_for(durations.shape[:-1])
         dtype = _validate.float_dtype(durations, accels, points)  # as a jitted call would
         durations, accels, points = (np.asarray(x, dtype) for x in (durations, accels, points))
-        planned = lspb_jax.plan_numpy(points, durations, accels)
-        feasible = np.all(planned.feasible, axis=-1) & (planned.duration <= self.max_duration)
+        planned, feasible = self._plan(durations, accels, points, np)
         sample = lspb_jax.evaluate_numpy(planned, tick_times(self._config(), dtype))
-        reference = tuple(np.repeat(r, self.num_variants, axis=0) for r in (sample.q, sample.qd))
-        tiled = lspb_jax.Plan(*(np.repeat(x, self.num_variants, axis=0) for x in planned))
+        if self.grasps is None:  # one plan per setting, the same on every variant
+            reference = tuple(
+                np.repeat(r, self.num_variants, axis=0) for r in (sample.q, sample.qd)
+            )
+            planned = self._tiled(planned)
+        else:
+            reference = (sample.q, sample.qd)
         out = cpu_rollout(
-            self.hand, tiled, reference=reference, objects=objects, **self._rollout_options()
+            self.hand, planned, reference=reference, objects=objects, **self._rollout_options()
         )
         out = out._replace(
             **{f: np.asarray(getattr(out, f), dtype) for f in out._fields if f != "diverged"}
         )
         return self._score(planned, feasible, out)
 
-    def _plan(self, durations, accels, points):
-        planned = lspb_jax.plan(points, durations, accels)
-        feasible = jnp.all(planned.feasible, axis=-1) & (planned.duration <= self.max_duration)
+    def _plan(self, durations, accels, points, xp=jnp):
+        """``(plans, (B,) feasible)``: a plan per setting, or with ``grasps`` one per
+        rollout (``B * M``, variant-major within a setting); in ``xp`` (``jax.numpy``, or NumPy
+        for C MuJoCo)."""
+        plan = lspb_jax.plan if xp is jnp else lspb_jax.plan_numpy
+        if self.grasps is not None:
+            durations, accels, points = self._grasp_settings(durations, accels, points, xp)
+        planned = plan(points, durations, accels)
+        feasible = xp.all(planned.feasible, axis=-1) & (planned.duration <= self.max_duration)
+        if self.grasps is not None:
+            feasible = xp.all(feasible.reshape(-1, self.num_variants), axis=-1)
         return planned, feasible
+
+    def _grasp_settings(self, durations, accels, points, xp):
+        """Each setting on each variant's grasp (see the module doc): ``(B * M, ...)``."""
+        M = self.num_variants
+        durations, accels, points = (xp.repeat(x, M, axis=0) for x in (durations, accels, points))
+        shift = np.asarray(self.grasps.points, np.float64) - np.asarray(self.points, np.float64)
+        shift = xp.asarray(np.tile(shift, (points.shape[0] // M, 1, 1)), points.dtype)
+        moved = points + shift
+        return durations, grasp_accels(points, moved, durations, accels, xp), moved
 
     def movable_points(self) -> np.ndarray:
         """(n, J) which via-point coordinates ``tune(tune_points=True)`` may move: the
@@ -450,14 +518,16 @@ class Objective:
             geometry["object_geom_quat"] = xp.asarray(m.geom_quat[geom], np.float32)
         return geometry
 
-    def _score(self, planned, feasible, out) -> Evaluation:
-        """Score rollouts (``B * M`` of them, variant-major within each setting) of ``B`` plans,
-        in JAX (under jit, on MJX) or in NumPy (C MuJoCo), as the arrays are."""
-        xp = namespace(planned.duration, feasible, *out)
+    def _score(self, tiled, feasible, out) -> Evaluation:
+        """Score rollouts (``B * M`` of them, variant-major within each setting) of their
+        ``B * M`` plans, in JAX (under jit, on MJX) or in NumPy (C MuJoCo), as the arrays are."""
+        xp = namespace(tiled.duration, feasible, *out)
         M = self.num_variants
-        tiled = self._tiled(planned)
         batch = tiled.duration.shape
-        targets = xp.broadcast_to(xp.asarray(self.targets), (*batch, *self.targets.shape))
+        if self.grasps is None:
+            targets = xp.broadcast_to(xp.asarray(self.targets), (*batch, *self.targets.shape))
+        else:
+            targets = xp.tile(xp.asarray(self.grasps.targets), (batch[0] // M, 1, 1))
         options = dict(self.cost_options)
         geometry = self._object_geometry(batch, xp)
         cost = grasp_cost(
@@ -494,11 +564,13 @@ class Objective:
         ``contact_softening``: every contact that many times softer
         (:func:`mjx_hand.rollout`; may be traced), to smooth the landscape while
         optimizing. Score results on the model as it is (1, the default)."""
+        objects = self._variants_for(jnp.shape(durations)[:-1])
         planned, feasible = self._plan(durations, accels, points)
-        objects = self._variants_for(planned.duration.shape)
+        if self.grasps is None:
+            planned = self._tiled(planned)
         out = rollout(
             self.hand,
-            self._tiled(planned),
+            planned,
             remat=self.remat,
             differentiable=self.differentiable,
             objects=objects,
@@ -551,7 +623,43 @@ class Objective:
             "planned_lift": self.planned_lift,
             "objects": None if self.objects is None else self.objects.digest(),
             "success_drift": self.success_drift,
+            "grasps": None
+            if self.grasps is None
+            else {
+                "points_sha256": array_digest(self.grasps.points),
+                "targets_sha256": array_digest(self.grasps.targets),
+            },
         }
+
+
+def grasp_accels(points, moved, durations, accels, xp=jnp):
+    """``(..., n, J)`` accelerations for via points ``moved`` that keep ``accels``' margins
+    over their sufficient bounds on ``points`` (the module doc's rule; ``xp``: ``jax.numpy``
+    or NumPy): ``a + bound_m - bound``, ``a * bound_m / bound`` below the bound, ``a`` where
+    ``bound_m`` is 0. The interior bounds are taken at each plan's own end accelerations, so
+    accelerations at or above ``points``' bounds give accelerations at or above ``moved``'s."""
+
+    def bounds(p, end_accels=None):
+        b = lspb_jax.accel_bounds(p, durations, end_accels)
+        return b if xp is jnp else np.asarray(b, accels.dtype)
+
+    def keep_margin(a, bound, bound_m):
+        below = a < bound  # then bound > a > 0
+        safe = xp.where(below, bound, 1.0)
+        kept = xp.where(below, a * (bound_m / safe), a + (bound_m - bound))
+        return xp.where(bound_m > 0, kept, a)
+
+    if points.shape[-2] == 2:
+        return keep_margin(accels, bounds(points), bounds(moved))
+    ends = lambda x: xp.concatenate([x[..., :1, :], x[..., -1:, :]], axis=-2)  # noqa: E731
+    end_accels = ends(accels)
+    moved_ends = keep_margin(end_accels, ends(bounds(points)), ends(bounds(moved)))
+    interior = keep_margin(
+        accels[..., 1:-1, :],
+        bounds(points, end_accels)[..., 1:-1, :],
+        bounds(moved, moved_ends)[..., 1:-1, :],
+    )
+    return xp.concatenate([moved_ends[..., :1, :], interior, moved_ends[..., 1:, :]], axis=-2)
 
 
 def array_digest(x) -> str:

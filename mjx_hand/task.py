@@ -19,6 +19,7 @@ outside their targets, and the grasp pose.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import mujoco
@@ -29,6 +30,7 @@ from lspb_jax import _validate
 from mjx_hand import _checks
 from mjx_hand.ik import solve_ik
 from mjx_hand.model import Hand, _common_root
+from mjx_hand.objects import Objects
 
 
 class Task(NamedTuple):
@@ -247,3 +249,114 @@ def pick_task(
     durations = np.asarray(durations, np.float32)
     accels = 2.0 * np.asarray(lspb_jax.accel_bounds(points, durations)) + 1.0
     return Task(points, durations, accels.astype(np.float32), grasp.targets, grasp.residual)
+
+
+class Grasps(NamedTuple):
+    """Each object variant's own grasp: a task solved for it as the hand perceives it
+    (:func:`object_grasps`), for ``Objective(grasps=...)``.
+
+    Dimensions: ``M`` variants, ``n`` via points, ``J`` planned coordinates, ``F``
+    fingertips.
+    """
+
+    objects: Objects
+    """The ``M`` variants as the hand meets them: with ``centre``, each one's offset is 0
+    (the palm is over the object wherever it lies, see :func:`object_grasps`)."""
+    points: np.ndarray
+    """(M, n, J) each variant's via points [rad] (and the palm's rise, as the task's)."""
+    targets: np.ndarray
+    """(M, F, 3) each variant's fingertip targets, world frame [m]."""
+    residual: np.ndarray
+    """(M, 2, F) the IK residuals of each variant's approach and grasp poses [m]."""
+
+
+def object_grasps(
+    hand: Hand, objects: Objects, *, task=None, centre: bool = True, **task_options
+) -> Grasps:
+    """Each variant's grasp, planned for its object as perceived (its size and place).
+
+    A real grasp is planned from a measured object; the hand's one task
+    (:func:`pick_task`) is planned for the nominal object and misses most
+    variants (BENCHMARKS.md section 12). Here ``task`` (default :func:`pick_task`,
+    with ``task_options``) is solved again on each variant's model, at the start
+    a rollout on it has (:func:`mjx_hand.objects.start_qpos`: the object resized
+    about its lowest point, so it rests where it lay). What the hand does not
+    perceive, the object's mass and friction, stays unknown to it.
+
+    With ``centre`` (the default) the palm is over each object wherever it lies.
+    That is computed as the object at offset 0 relative to the hand, which is the
+    same physics only where the world is the same under a horizontal shift: the
+    hand's world must hold horizontal planes only (a floor), else a ValueError.
+    With ``centre=False`` each grasp reaches for its object from the palm's own
+    place (the offsets stay).
+
+    Args:
+      hand: the hand (with its spec: :meth:`Hand.load`).
+      objects: ``M`` variants (:func:`mjx_hand.sample_objects`, held-out ones, ...).
+      task: ``(hand, **task_options) -> Task``, default :func:`pick_task`.
+      centre: see above.
+
+    Returns:
+      :class:`Grasps`: the variants as met (offset 0 with ``centre``), and their via
+      points, targets and IK residuals (the first task's durations and accelerations
+      are the caller's to choose: ``Objective(grasps=...)`` shares one setting).
+    """
+    from mjx_hand.model import compile_spec
+    from mjx_hand.objects import check_objects, edit_spec, start_qpos
+
+    check_objects(objects)
+    if hand.spec is None:
+        raise ValueError(
+            "object_grasps compiles each variant from the hand's MjSpec, and this hand has "
+            "none (made by Hand.from_model without spec=): load it with Hand.load(...)"
+        )
+    task = pick_task if task is None else task
+    if centre:
+        _check_shift_invariant(hand)
+        objects = objects._replace(offset=np.zeros_like(np.asarray(objects.offset, np.float64)))
+    tasks = []
+    for i in range(objects.count):
+        spec = edit_spec(hand.spec.copy(), hand, objects.take(slice(i, i + 1)))
+        model = compile_spec(spec)
+        if model.nkey:  # the hand's start is keyframe 0: move the object there as a rollout does
+            model.key_qpos[0] = start_qpos(hand, model)
+        # The same spec but the object's geom and body: every index of the hand holds.
+        variant = dataclasses.replace(
+            hand, mj_model=model, model=None, spec=spec, mjx_refusal="an object_grasps variant"
+        )
+        tasks.append(task(variant, **task_options))
+    return Grasps(
+        objects,
+        np.stack([t.points for t in tasks]).astype(np.float32),
+        np.stack([t.targets for t in tasks]).astype(np.float32),
+        np.stack([t.residual for t in tasks]),
+    )
+
+
+def _check_shift_invariant(hand: Hand) -> None:
+    """A ValueError unless every geom fixed to the world, the hand's own apart (they move
+    with the palm), is a horizontal plane."""
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+
+    def in_hand(body: int) -> bool:
+        while body > 0:
+            if body == hand.palm_body_id:
+                return True
+            body = int(m.body_parentid[body])
+        return False
+
+    for g in np.flatnonzero(m.body_weldid[m.geom_bodyid] == 0):
+        if in_hand(int(m.geom_bodyid[g])):
+            continue
+        normal = d.geom_xmat[g].reshape(3, 3)[:, 2]
+        plane = m.geom_type[g] == int(mujoco.mjtGeom.mjGEOM_PLANE)
+        if not (plane and abs(normal[2]) > 1.0 - 1e-9):
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or f"#{g}"
+            raise ValueError(
+                f"object_grasps(centre=True) puts the palm over each object by leaving it at "
+                f"offset 0, the same physics only in a world of horizontal planes; geom "
+                f"{name!r} ({mujoco.mjtGeom(int(m.geom_type[g])).name}) is fixed to the world: "
+                "pass centre=False (grasp each object where it lies, from the palm's place)"
+            )

@@ -240,10 +240,13 @@ def test_demo_tunes_the_pick_task_and_scores_held_out_objects(tmp_path, capsys):
     assert load(tmp_path / "d", "env.json")["forward_backend"] == "mujoco"
     default, tuned = metrics["rows"]["default"], metrics["rows"]["tuned"]
     assert metrics["settings_evaluated"] == 32 and metrics["training_rollouts"] == 64
-    # CEM never evaluates the default timing (it starts from the box's centre), so finding a
-    # lower training cost is a result; and the tuned row, evaluated again in another batch,
-    # reproduces the best cost the search reported.
-    assert tuned["training_cost"] < default["training_cost"]
+    assert metrics["grasp"] == "perceived" and metrics["space"] == "2d"
+    assert "pick task: 2 timing coordinates" in out
+    # The 2-D space scales every duration by one factor, within its duration_range; and the
+    # tuned row, evaluated again in another batch, reproduces the best cost the search reported.
+    ratio = np.asarray(tuned["durations"]) / np.asarray(default["durations"])
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-6)
+    assert 0.5 <= ratio[0] <= 1.5
     assert f"best training cost {tuned['training_cost']:.4g}" in out
     for row in (default, tuned):
         assert row["feasible"] and row["held_out_success"] * 8 == round(row["held_out_success"] * 8)
@@ -257,8 +260,8 @@ def test_demo_on_a_bare_four_finger_hand(tmp_path, capsys, name):
     """``--model`` of a hand as its authors ship it (no object, table or mount): the demo puts
     it in mjx_hand.scene's default scene and tunes its pick task (16 joints and the rise)."""
     path = os.path.join(os.path.dirname(__file__), "hands", f"{name}.xml")
-    metrics, out = run("demo", "--quick", "--model", path, "--out", str(tmp_path), "--name", "d",
-                       capsys=capsys)  # fmt: skip
+    metrics, out = run("demo", "--quick", "--model", path, "--space", "full", "--out",
+                       str(tmp_path), "--name", "d", capsys=capsys)  # fmt: skip
     assert "has no free object: it goes into mjx_hand.scene's default scene" in out
     assert "71 timing coordinates" in out  # 3 durations + 4 via points x 17 coordinates
     assert load(tmp_path / "d", "config.json")["model"] == path

@@ -22,7 +22,7 @@ from mjx_hand import search
 from mjx_hand.objects import batched_model, object_geom, object_models, sample_objects
 from mjx_hand.rollout import Rollout
 from mjx_hand.tune import perturbation_noise
-from tests import reference
+from tests import reference, strategies
 from tests.conftest import x64_enabled
 
 SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
@@ -205,6 +205,192 @@ def test_objective_over_objects_is_the_mean_over_single_objects(hand):
         objective.fingerprint()["objects"]
         != objective.with_objects(objects.take([0])).fingerprint()["objects"]
     )
+
+
+# ---------------------------------------------------------------- each object's own grasp
+
+
+def _resting_centre(hand, objects, m):
+    """The object geom's centre where variant ``m`` starts, from the nominal model alone: a
+    sphere resting on the floor, its radius scaled about its lowest point, moved by its offset."""
+    model, d = hand.mj_model, mujoco.MjData(hand.mj_model)
+    d.qpos[:] = hand.qpos0
+    mujoco.mj_forward(model, d)
+    geom = object_geom(hand)
+    centre = d.geom_xpos[geom].copy()
+    radius = float(model.geom_size[geom, 0])
+    assert model.geom_type[geom] == SPHERE and centre[2] == pytest.approx(radius)
+    scale = float(objects.radius_scale[m])
+    return centre + [*objects.offset[m], (scale - 1.0) * radius], scale * radius
+
+
+@pytest.mark.parametrize("centre", [True, False])
+def test_object_grasps_target_each_object_where_it_rests(hand, centre):
+    """Each variant's targets lie ``press`` inside its own surface, level with its centre (the
+    object at offset 0 when the palm is centred over it, else where it lies), and MuJoCo's
+    forward kinematics of each grasp pose puts the fingertips at its targets within the IK's
+    residual. The plan is the pick task's shape: the same start, the grasp lifted."""
+    objects = sample_objects(3, 11)
+    press, lift = 0.008, 0.04
+    grasps = mjx_hand.object_grasps(hand, objects, centre=centre, press=press, lift_height=lift)
+    J, F = hand.num_joints, hand.num_fingertips
+    assert grasps.points.shape == (3, 4, J + 1) and grasps.targets.shape == (3, F, 3)
+    met = objects._replace(offset=np.zeros((3, 2))) if centre else objects
+    np.testing.assert_array_equal(grasps.objects.offset, met.offset)
+    np.testing.assert_array_equal(grasps.objects.radius_scale, objects.radius_scale)
+    nominal = mjx_hand.pick_task(hand, press=press, lift_height=lift)
+    m_model, d = hand.mj_model, mujoco.MjData(hand.mj_model)
+    for m in range(3):
+        middle, radius = _resting_centre(hand, met, m)
+        targets = grasps.targets[m]
+        np.testing.assert_allclose(
+            np.linalg.norm(targets - middle, axis=1), radius - press, atol=1e-6
+        )
+        np.testing.assert_allclose(targets[:, 2], middle[2], atol=1e-6)
+        d.qpos[:] = hand.qpos0
+        d.qpos[hand.qpos_ids] = grasps.points[m, 2, :J]
+        hand.follow_couplings(d.qpos)
+        d.mocap_pos[:], d.mocap_quat[:] = hand.mocap_pos0, hand.mocap_quat0
+        mujoco.mj_kinematics(m_model, d)
+        reached = np.linalg.norm(d.site_xpos[hand.fingertip_site_ids] - targets, axis=1)
+        np.testing.assert_allclose(reached, grasps.residual[m, 1], atol=2e-6)
+        assert reached.max() < 0.005
+        np.testing.assert_array_equal(grasps.points[m, 0], nominal.points[0])
+        np.testing.assert_array_equal(grasps.points[m, 3, :J], grasps.points[m, 2, :J])
+        np.testing.assert_allclose(grasps.points[m, :, J], [0, 0, 0, lift])
+    # A larger object's grasp differs from the nominal one (a check that it was solved again).
+    big = int(np.argmax(objects.radius_scale))
+    assert np.abs(grasps.points[big, 2] - nominal.points[2]).max() > 1e-2
+
+
+def test_object_grasps_centre_needs_a_world_of_planes(hand):
+    """Centring the palm is computed as offset 0, the same physics only where the world is
+    the same under a horizontal shift: a table box refuses it, by name; centre=False does not."""
+    spec = hand.spec.copy()
+    spec.worldbody.add_geom(
+        name="side_table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05, 0.05, 0.01],
+        pos=[0.3, 0.0, 0.01], contype=0, conaffinity=0,
+    )  # fmt: skip
+    boxed = mjx_hand.Hand.load(spec)
+    objects = sample_objects(1, 0)
+    with pytest.raises(ValueError, match=r"geom 'side_table' \(mjGEOM_BOX\) is fixed to the world"):
+        mjx_hand.object_grasps(boxed, objects)
+    grasps = mjx_hand.object_grasps(boxed, objects, centre=False)
+    np.testing.assert_array_equal(grasps.objects.offset, objects.offset)
+
+
+@settings(max_examples=25, deadline=None)
+@given(inputs=strategies.plan_inputs(max_points=5, max_joints=4, batch_shapes=[(), (3,)]),
+       seed=st.integers(0, 2**32 - 1))  # fmt: skip
+def test_grasp_accels_keep_the_margin_and_feasibility(inputs, seed):
+    """Accelerations at or above the sufficient bounds (the float64 NumPy reference's
+    feasible_accels) stay feasible on other via points (the reference planner says), each
+    keeping its margin over its bound; a blend whose bound is 0 keeps its acceleration."""
+    from mjx_hand.objective import grasp_accels
+
+    points, durations, accels = inputs
+    rng = np.random.default_rng(seed)
+    moved = points + rng.normal(0.0, 0.3, points.shape) * (rng.random(points.shape) < 0.7)
+    moved[..., 1:, :] = np.where(rng.random(moved[..., 1:, :].shape) < 0.1, moved[..., :-1, :],
+                                 moved[..., 1:, :])  # some still joints  # fmt: skip
+    kept = grasp_accels(points, moved, durations, accels, np)
+    planned, _ = reference.plan(moved, durations, kept)
+    assert all(joint["feasible"] for joint in planned.reshape(-1))
+    n = points.shape[-2]
+
+    def margins(p, a):
+        if n == 2:
+            bound = np.asarray(lspb_jax.accel_bounds(p, durations))
+            return a - bound, bound
+        ends = np.concatenate([a[..., :1, :], a[..., -1:, :]], axis=-2)
+        own = np.asarray(lspb_jax.accel_bounds(p, durations))
+        at_ends = np.asarray(lspb_jax.accel_bounds(p, durations, ends))
+        bound = np.concatenate([own[..., :1, :], at_ends[..., 1:-1, :], own[..., -1:, :]], -2)
+        return a - bound, bound
+
+    (before, _), (after, bound_m) = margins(points, accels), margins(moved, kept)
+    moving = bound_m > 0
+    np.testing.assert_allclose(after[moving], before[moving], rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(kept[~moving], accels[~moving])
+
+
+@pytest.fixture(scope="module")
+def grasped(hand):
+    """A short pick task on 2 objects, each with its own grasp (C MuJoCo)."""
+    task = mjx_hand.pick_task(hand, durations=(0.1, 0.1, 0.15), lift_height=0.03)
+    grasps = mjx_hand.object_grasps(hand, sample_objects(2, 5), lift_height=0.03)
+    options = dict(planned_lift=True, smooth=True, weights={"reach": 1e4}, backend="mujoco",
+                   hold=0.05)  # fmt: skip
+    return task, grasps, options, mjx_hand.Objective.create(hand, task, grasps=grasps, **options)
+
+
+def test_objective_with_grasps_is_each_object_on_its_own_grasp(hand, grasped):
+    """A setting's cost over objects with their own grasps is the mean of single-object
+    objectives built from each grasp's points and targets, at the accelerations the margin
+    rule gives (grasp_accels, tested above). Grasps equal to the task's are bit for bit the
+    objective without grasps."""
+    from mjx_hand.objective import grasp_accels
+
+    task, grasps, options, objective = grasped
+    durations = np.stack([task.durations, task.durations * 1.3]).astype(np.float32)
+    accels = np.stack([task.accels, task.accels * 1.5]).astype(np.float32)
+    both = objective(durations, accels)
+    assert np.all(both.feasible)
+    single = []
+    for m in range(2):
+        points = np.broadcast_to(grasps.points[m], accels.shape)
+        nominal = np.broadcast_to(task.points, accels.shape)
+        own = grasp_accels(nominal, points, durations, accels, np)
+        alone = mjx_hand.Objective.create(
+            hand, task, points=grasps.points[m], targets=grasps.targets[m],
+            objects=grasps.objects.take([m]), **options,
+        )  # fmt: skip
+        single.append(alone(durations, own))
+    np.testing.assert_allclose(both.cost.total, np.mean([s.cost.total for s in single], 0),
+                               rtol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(both.success, np.mean([s.success for s in single], 0))
+    same = mjx_hand.Grasps(
+        grasps.objects, np.stack([task.points] * 2), np.stack([task.targets] * 2),
+        grasps.residual,
+    )  # fmt: skip
+    plain = mjx_hand.Objective.create(hand, task, objects=grasps.objects, **options)
+    with_same = objective.with_grasps(same)(durations, accels)
+    np.testing.assert_array_equal(with_same.cost.total, plain(durations, accels).cost.total)
+    assert objective.fingerprint()["grasps"] != objective.with_grasps(same).fingerprint()["grasps"]
+
+
+def test_objective_grasps_plan_alike_in_jax_and_numpy(grasped):
+    """The MJX path's plans (jax.numpy, under jit) are the C MuJoCo path's (NumPy)."""
+    task, _, _, objective = grasped
+    durations = np.stack([task.durations, task.durations * 0.8]).astype(np.float32)
+    accels = np.stack([task.accels, task.accels * 3.0]).astype(np.float32)
+    points = np.broadcast_to(task.points, accels.shape).astype(np.float32)
+    host, feasible = objective._plan(durations, accels, points, np)
+    device, device_feasible = jax.jit(objective._plan)(durations, accels, points)
+    assert host.points.shape[0] == 4  # 2 settings x 2 objects
+    for a, b in zip(host, device, strict=True):
+        np.testing.assert_allclose(np.asarray(b, np.float64), a, rtol=2e-5, atol=1e-6)
+    np.testing.assert_array_equal(device_feasible, feasible)
+
+
+def test_objective_grasps_errors(hand, grasped):
+    """Grasps for other objects, wrong shapes and with_objects on a grasping objective are
+    refused with what to do."""
+    task, grasps, options, objective = grasped
+    with pytest.raises(ValueError, match=r"with_grasps\(mjx_hand.object_grasps\(hand, objects\)\)"):
+        objective.with_objects(sample_objects(2, 6))
+    with pytest.raises(ValueError, match="must be the objective's objects"):
+        mjx_hand.Objective.create(
+            hand, task, grasps=grasps, objects=sample_objects(2, 6), **options
+        )
+    short = grasps._replace(points=grasps.points[:, :3])
+    with pytest.raises(
+        ValueError, match=r"grasps.points has shape \(2, 3, 13\); expected \(2, 4, 13\)"
+    ):
+        objective.with_grasps(short)
+    bad = grasps._replace(targets=np.where(np.arange(3) == 1, np.nan, grasps.targets))
+    with pytest.raises(ValueError, match=r"grasps.targets\[0, 0, 1\] = nan"):
+        objective.with_grasps(bad)
 
 
 # ---------------------------------------------------------------- smooth cost terms
