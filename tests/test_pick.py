@@ -373,6 +373,30 @@ def test_objective_grasps_plan_alike_in_jax_and_numpy(grasped):
     np.testing.assert_array_equal(device_feasible, feasible)
 
 
+def test_grasp_plans_roll_out_alike_on_mjx_and_c_mujoco(hand, grasped):
+    """Each object's own plan (the objective's) rolled out on MJX and on C MuJoCo, each
+    object on its own variant: the joints agree before the first contact, to 1e-4 rad."""
+    task, _, _, objective = grasped
+    accels = task.accels[None].astype(np.float32)
+    points = np.broadcast_to(objective.points, accels.shape).astype(np.float32)
+    plans, _ = objective._plan(task.durations[None].astype(np.float32), accels, points, np)
+    options = objective._rollout_options()
+    c = mjx_hand.cpu_rollout(hand, plans, objects=objective.objects, **options)
+    m = mjx_hand.rollout(
+        hand, jax.tree.map(jnp.asarray, plans), objects=objective.objects, **options
+    )
+    touch = np.asarray(c.contact_force).max(-1) > 0  # (M, K)
+    first = np.where(touch.any(-1), touch.argmax(-1), touch.shape[-1])
+    assert np.all(first >= 2)  # some frames before contact to compare
+    for variant in range(2):
+        before = slice(0, int(first[variant]))
+        np.testing.assert_allclose(
+            np.asarray(m.q)[variant, before], c.q[variant, before], atol=1e-4
+        )
+    # The two objects' plans differ (their own grasps), and each rollout follows its own.
+    assert np.abs(c.q_ref[0] - c.q_ref[1]).max() > 1e-3
+
+
 def test_objective_grasps_errors(hand, grasped):
     """Grasps for other objects, wrong shapes and with_objects on a grasping objective are
     refused with what to do."""
