@@ -107,7 +107,7 @@ def run(args, folder):
     print(f"task: pick and lift, {objective.num_steps} physics steps per rollout, {count} objects")
     metrics = {
         "budget_settings_per_seed": budget, "objects": count, "held_out": held_count,
-        "seeds": args.seeds, "weights": objective.weights, "regimes": {},
+        "seeds": args.seeds, "weights": objective.weights, "grasp": args.grasp, "regimes": {},
         "gradient_optimizer": args.optimizer,
         "gradient_soften": args.soften,
         "gradient_perturbations": args.perturbations,
@@ -131,7 +131,9 @@ def run(args, folder):
         reference = (
             best_known(forward, space, reference_budget, args)
             if args.best_known_from is None
-            else earlier_best_known(args.best_known_from, regime, reference_budget, count)
+            else earlier_best_known(
+                args.best_known_from, regime, reference_budget, count, args.grasp, objective.weights
+            )
         )
         out["best_known"] = reference
         results, walls = {}, {}
@@ -209,11 +211,20 @@ def best_known(forward, space, settings, args) -> dict:
             "best_u": (cem.best_u[0] if cem.best[0, -1] <= sobol_best else u[int(np.nanargmin(values))]).tolist()}  # fmt: skip
 
 
-def earlier_best_known(path: str, regime: str, settings: int, objects: int) -> dict:
+def earlier_best_known(
+    path: str, regime: str, settings: int, objects: int, grasp: str, weights: dict
+) -> dict:
     """The reference of ``regime`` in an earlier run's metrics.json; a ValueError unless it
-    was run there with as many settings and training objects."""
+    was run there with as many settings and training objects, the same grasp and weights."""
     with open(path, encoding="utf-8") as f:
         metrics = json.load(f)
+    # Runs before --grasp gave every object the nominal grasp.
+    earlier_grasp = metrics.get("grasp", "nominal")
+    if earlier_grasp != grasp or metrics.get("weights") != weights:
+        raise ValueError(
+            f"{path} was run with --grasp {earlier_grasp} and weights {metrics.get('weights')}; "
+            f"this run has --grasp {grasp} and weights {weights}: its best known does not apply"
+        )
     earlier = metrics["regimes"].get(regime, {}).get("best_known")
     if earlier is None or earlier["settings"] != 2 * settings or metrics["objects"] != objects:
         found = None if earlier is None else (earlier["settings"] // 2, metrics["objects"])

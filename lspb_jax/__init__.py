@@ -21,6 +21,7 @@ from lspb_jax.realtime import step as realtime_step
 from lspb_jax.realtime import stream as realtime_stream
 from lspb_jax.reparam import (
     accel_bounds,
+    accel_bounds_numpy,
     accels_from_params,
     accels_to_params,
     durations_from_params,
@@ -37,6 +38,7 @@ __all__ = [
     "Sample",
     "Timing",
     "accel_bounds",
+    "accel_bounds_numpy",
     "accels_from_params",
     "accels_to_params",
     "blend_time",

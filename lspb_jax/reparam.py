@@ -32,6 +32,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike
 
 from lspb_jax.via import end_blend
@@ -68,26 +69,46 @@ def accel_bounds(
         last line velocities). Defaults to their own bounds.
       blend_fraction: ``rho`` above, in ``(0, 2/3]``.
     """
+    return _accel_bounds(points, durations, end_accels, blend_fraction, jnp)
+
+
+def accel_bounds_numpy(
+    points: ArrayLike,
+    durations: ArrayLike,
+    end_accels: ArrayLike | None = None,
+    *,
+    blend_fraction: float = 0.5,
+) -> np.ndarray:
+    """:func:`accel_bounds` in NumPy (no compile, no gradient; NumPy's rounding, so it may
+    differ from the jitted one by an ulp), for forward work as :func:`lspb_jax.plan_numpy`."""
+    points, durations = np.asarray(points), np.asarray(durations)
+    if end_accels is not None:
+        end_accels = np.asarray(end_accels)
+    return _accel_bounds(points, durations, end_accels, blend_fraction, np)
+
+
+def _accel_bounds(points, durations, end_accels, blend_fraction, xp):
+    """:func:`accel_bounds`' arithmetic in ``xp`` (``jax.numpy`` or NumPy)."""
     if not 0.0 < blend_fraction <= 2.0 / 3.0:
         raise ValueError(f"blend_fraction = {blend_fraction} must be in (0, 2/3]")
-    points, durations = jnp.asarray(points), jnp.asarray(durations)
+    points, durations = xp.asarray(points), xp.asarray(durations)
     td = durations[..., :, None]
     displacement = points[..., 1:, :] - points[..., :-1, :]
-    distance = jnp.abs(displacement)
+    distance = xp.abs(displacement)
     if points.shape[-2] == 2:
-        bound = 4.0 * distance / jnp.square(td)
-        return jnp.concatenate([bound, bound], axis=-2)
+        bound = 4.0 * distance / xp.square(td)
+        return xp.concatenate([bound, bound], axis=-2)
     rho = blend_fraction
-    end_bounds = 2.0 * distance / (jnp.square(td) * rho * (2.0 - rho))
-    ends = jnp.concatenate([end_bounds[..., :1, :], end_bounds[..., -1:, :]], axis=-2)
+    end_bounds = 2.0 * distance / (xp.square(td) * rho * (2.0 - rho))
+    ends = xp.concatenate([end_bounds[..., :1, :], end_bounds[..., -1:, :]], axis=-2)
     own_bounds = end_accels is None
     if own_bounds:
         end_accels = ends
-    end_accels = jnp.broadcast_to(end_accels, ends.shape)
+    end_accels = xp.broadcast_to(end_accels, ends.shape)
     # A zero end acceleration (its own bound, for a joint at rest over the end segment)
     # would make 0/0 in the blend; with any positive stand-in the rest gives velocity 0,
     # and the gradient stays finite (no 0 * inf in reverse mode).
-    end_accels = jnp.where(end_accels > 0, end_accels, 1.0)
+    end_accels = xp.where(end_accels > 0, end_accels, 1.0)
     tolerance = 0.0
     (_, first_velocity), _ = end_blend(
         displacement[..., :1, :], td[..., :1, :], end_accels[..., :1, :], tolerance
@@ -105,16 +126,17 @@ def accel_bounds(
         # (A select on dq == 0 instead changed XLA's fusion and the bits elsewhere.)
         def smooth(velocity, dq, duration):
             closed = dq / (duration * (1.0 - 0.5 * rho))
-            return closed + jax.lax.stop_gradient(velocity - closed)
+            held = velocity - closed
+            return closed + (jax.lax.stop_gradient(held) if xp is jnp else held)
 
         first_velocity = smooth(first_velocity, displacement[..., :1, :], td[..., :1, :])
         last_velocity = smooth(last_velocity, displacement[..., -1:, :], td[..., -1:, :])
-    velocities = jnp.concatenate(
+    velocities = xp.concatenate(
         [first_velocity, (displacement / td)[..., 1:-1, :], last_velocity], axis=-2
     )
-    shorter = jnp.minimum(td[..., 1:, :], td[..., :-1, :])
-    interior = jnp.abs(velocities[..., 1:, :] - velocities[..., :-1, :]) / (rho * shorter)
-    return jnp.concatenate([ends[..., :1, :], interior, ends[..., 1:, :]], axis=-2)
+    shorter = xp.minimum(td[..., 1:, :], td[..., :-1, :])
+    interior = xp.abs(velocities[..., 1:, :] - velocities[..., :-1, :]) / (rho * shorter)
+    return xp.concatenate([ends[..., :1, :], interior, ends[..., 1:, :]], axis=-2)
 
 
 @functools.partial(jax.jit, static_argnames="blend_fraction")

@@ -35,11 +35,15 @@ setting's durations on ``points + (grasps.points[m] - Objective.points)``, its
 fingertip targets are ``grasps.targets[m]``, and each acceleration keeps its
 margin over its sufficient bound (:func:`lspb_jax.accel_bounds`; the interior
 ones at the plan's own end accelerations, as :func:`lspb_jax.accels_from_params`)
-on the plan it is on: ``a + bound_m - bound`` (below the bound
+on the plan it is on: ``a - bound + bound_m`` (below the bound
 ``a * bound_m / bound``, and ``a`` where ``bound_m`` is 0: that blend changes no
 velocity). So a setting at or above the bounds is feasible on every variant, and
 :class:`mjx_hand.search.Space`'s settings are. A setting is feasible when every
-variant's plan is.
+variant's plan is. The margin is absolute: where a variant's bound is far above
+the task's (a joint that hardly moves in the task's plan and does in the
+variant's), its blend sits close to its bound (on the embedded hand's held-out
+objects, down to 1.0003 times it at the 2-D space's lowest blend factor); the
+plan stays feasible.
 
 Dimensions: ``B`` batch, ``n`` via points, ``J`` actuated joints, ``F``
 fingertips.
@@ -338,13 +342,8 @@ class Objective:
             one = self(*(lift(x) for x in (durations, accels, points)))
             return jax.tree.map(lambda x: x[0, ...], one)  # 0-d arrays, NumPy's too
         if self.forward_backend == "mujoco":
-            n, J = self.points.shape
             points = self.points if points is None else points
-            durations, accels, points = (
-                np.broadcast_to(np.asarray(x), (*batch, *tail))
-                for x, tail in ((durations, (n - 1,)), (accels, (n, J)), (points, (n, J)))
-            )
-            return self._evaluate_cpu(durations, accels, points)
+            return self._evaluate_cpu(*self._broadcast(durations, accels, points, np))
         durations = jnp.asarray(durations)
         if points is None:
             points = jnp.broadcast_to(
@@ -352,6 +351,18 @@ class Objective:
             )
         return self._jit("evaluate", self.evaluate)(
             durations, jnp.asarray(accels), jnp.asarray(points)
+        )
+
+    def _broadcast(self, durations, accels, points, xp):
+        """``durations (..., n-1)``, ``accels`` and ``points (..., n, J)`` broadcast to
+        their common batch shape, as ``xp`` (``jax.numpy`` or NumPy) arrays."""
+        n, J = self.points.shape
+        durations, accels, points = (xp.asarray(x) for x in (durations, accels, points))
+        batch = np.broadcast_shapes(durations.shape[:-1], accels.shape[:-2], points.shape[:-2])
+        return (
+            xp.broadcast_to(durations, (*batch, n - 1)),
+            xp.broadcast_to(accels, (*batch, n, J)),
+            xp.broadcast_to(points, (*batch, n, J)),
         )
 
     def _check_inputs(self, durations, accels, points) -> tuple:
@@ -564,7 +575,8 @@ class Objective:
         ``contact_softening``: every contact that many times softer
         (:func:`mjx_hand.rollout`; may be traced), to smooth the landscape while
         optimizing. Score results on the model as it is (1, the default)."""
-        objects = self._variants_for(jnp.shape(durations)[:-1])
+        durations, accels, points = self._broadcast(durations, accels, points, jnp)
+        objects = self._variants_for(durations.shape[:-1])
         planned, feasible = self._plan(durations, accels, points)
         if self.grasps is None:
             planned = self._tiled(planned)
@@ -635,18 +647,20 @@ class Objective:
 def grasp_accels(points, moved, durations, accels, xp=jnp):
     """``(..., n, J)`` accelerations for via points ``moved`` that keep ``accels``' margins
     over their sufficient bounds on ``points`` (the module doc's rule; ``xp``: ``jax.numpy``
-    or NumPy): ``a + bound_m - bound``, ``a * bound_m / bound`` below the bound, ``a`` where
+    or NumPy): ``(a - bound) + bound_m``, ``a * bound_m / bound`` below the bound, ``a`` where
     ``bound_m`` is 0. The interior bounds are taken at each plan's own end accelerations, so
     accelerations at or above ``points``' bounds give accelerations at or above ``moved``'s."""
 
     def bounds(p, end_accels=None):
-        b = lspb_jax.accel_bounds(p, durations, end_accels)
-        return b if xp is jnp else np.asarray(b, accels.dtype)
+        if xp is jnp:
+            return lspb_jax.accel_bounds(p, durations, end_accels)
+        return lspb_jax.accel_bounds_numpy(p, durations, end_accels).astype(accels.dtype)
 
     def keep_margin(a, bound, bound_m):
         below = a < bound  # then bound > a > 0
         safe = xp.where(below, bound, 1.0)
-        kept = xp.where(below, a * (bound_m / safe), a + (bound_m - bound))
+        # (a - bound) first: exact near the bound, so the sum is never below bound_m.
+        kept = xp.where(below, a * (bound_m / safe), (a - bound) + bound_m)
         return xp.where(bound_m > 0, kept, a)
 
     if points.shape[-2] == 2:

@@ -334,8 +334,8 @@ def object_grasps(
 
 
 def _check_shift_invariant(hand: Hand) -> None:
-    """A ValueError unless every geom fixed to the world, the hand's own apart (they move
-    with the palm), is a horizontal plane."""
+    """A ValueError unless every geom that can collide and is fixed to the world (or to a
+    mocap body), the hand's own apart (they move with the palm), is a horizontal plane."""
     m = hand.mj_model
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
@@ -347,7 +347,12 @@ def _check_shift_invariant(hand: Hand) -> None:
             body = int(m.body_parentid[body])
         return False
 
-    for g in np.flatnonzero(m.body_weldid[m.geom_bodyid] == 0):
+    # Fixed: welded to the world, or to a mocap body other than the hand's (mocap bodies
+    # are their own weld roots and do not move unless driven).
+    weld = m.body_weldid[m.geom_bodyid]
+    fixed = (weld == 0) | (m.body_mocapid[weld] >= 0)
+    collides = (m.geom_contype != 0) | (m.geom_conaffinity != 0)
+    for g in np.flatnonzero(fixed & collides):
         if in_hand(int(m.geom_bodyid[g])):
             continue
         normal = d.geom_xmat[g].reshape(3, 3)[:, 2]

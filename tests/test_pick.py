@@ -266,17 +266,28 @@ def test_object_grasps_target_each_object_where_it_rests(hand, centre):
 def test_object_grasps_centre_needs_a_world_of_planes(hand):
     """Centring the palm is computed as offset 0, the same physics only where the world is
     the same under a horizontal shift: a table box refuses it, by name; centre=False does not."""
-    spec = hand.spec.copy()
-    spec.worldbody.add_geom(
-        name="side_table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05, 0.05, 0.01],
+    objects = sample_objects(1, 0)
+    decorated = hand.spec.copy()  # a geom that collides with nothing does not matter
+    decorated.worldbody.add_geom(
+        name="label", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05, 0.05, 0.01],
         pos=[0.3, 0.0, 0.01], contype=0, conaffinity=0,
     )  # fmt: skip
-    boxed = mjx_hand.Hand.load(spec)
-    objects = sample_objects(1, 0)
-    with pytest.raises(ValueError, match=r"geom 'side_table' \(mjGEOM_BOX\) is fixed to the world"):
-        mjx_hand.object_grasps(boxed, objects)
-    grasps = mjx_hand.object_grasps(boxed, objects, centre=False)
-    np.testing.assert_array_equal(grasps.objects.offset, objects.offset)
+    mjx_hand.object_grasps(mjx_hand.Hand.load(decorated), objects)
+    for body in ("world", "mocap"):
+        spec = hand.spec.copy()
+        parent = spec.worldbody if body == "world" else spec.worldbody.add_body(
+            name="wall_mount", mocap=True, pos=[0.3, 0.0, 0.01])  # fmt: skip
+        parent.add_geom(
+            name="side_table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05, 0.05, 0.01],
+            pos=[0.3, 0.0, 0.01] if body == "world" else [0.0, 0.0, 0.0], contype=1,
+            conaffinity=1,
+        )  # fmt: skip
+        boxed = mjx_hand.Hand.load(spec)
+        match = r"geom 'side_table' \(mjGEOM_BOX\) is fixed to the world"
+        with pytest.raises(ValueError, match=match):
+            mjx_hand.object_grasps(boxed, objects)
+        grasps = mjx_hand.object_grasps(boxed, objects, centre=False)
+        np.testing.assert_array_equal(grasps.objects.offset, objects.offset)
 
 
 @settings(max_examples=25, deadline=None)
@@ -300,11 +311,11 @@ def test_grasp_accels_keep_the_margin_and_feasibility(inputs, seed):
 
     def margins(p, a):
         if n == 2:
-            bound = np.asarray(lspb_jax.accel_bounds(p, durations))
+            bound = lspb_jax.accel_bounds_numpy(p, durations)
             return a - bound, bound
         ends = np.concatenate([a[..., :1, :], a[..., -1:, :]], axis=-2)
-        own = np.asarray(lspb_jax.accel_bounds(p, durations))
-        at_ends = np.asarray(lspb_jax.accel_bounds(p, durations, ends))
+        own = lspb_jax.accel_bounds_numpy(p, durations)
+        at_ends = lspb_jax.accel_bounds_numpy(p, durations, ends)
         bound = np.concatenate([own[..., :1, :], at_ends[..., 1:-1, :], own[..., -1:, :]], -2)
         return a - bound, bound
 
@@ -395,6 +406,24 @@ def test_grasp_plans_roll_out_alike_on_mjx_and_c_mujoco(hand, grasped):
         )
     # The two objects' plans differ (their own grasps), and each rollout follows its own.
     assert np.abs(c.q_ref[0] - c.q_ref[1]).max() > 1e-3
+
+
+def test_mjx_evaluation_broadcasts_the_batch_as_c_mujoco_does(hand, grasped):
+    """Settings whose batch shapes broadcast together (one duration vector for three
+    acceleration sets) evaluate on MJX as on C MuJoCo: traced (jax.eval_shape, no compile),
+    with each object's own grasp and with plain objects."""
+    task, grasps, options, objective = grasped
+    accels = np.stack([task.accels] * 3)
+    for each in (
+        objective,
+        mjx_hand.Objective.create(hand, task, objects=grasps.objects, **options),
+    ):
+        out = jax.eval_shape(each.with_backend("mjx").evaluate, task.durations, accels, task.points)
+        assert out.cost.total.shape == out.success.shape == (3,)
+        np.testing.assert_allclose(
+            each(task.durations, accels).cost.total,
+            each(np.stack([task.durations] * 3), accels).cost.total,
+        )
 
 
 def test_objective_grasps_errors(hand, grasped):

@@ -153,3 +153,19 @@ def test_eager_calls_run_one_program_per_shape_and_still_check_arguments():
     assert not np.array_equal(first, second)
     with pytest.raises(ValueError, match=r"blend_fraction = 0.9 must be in \(0, 2/3\]"):
         lspb_jax.accel_bounds(points, durations, blend_fraction=0.9)
+
+
+@given(plan_inputs(max_joints=6), st.integers(0, 2**31), st.booleans())
+def test_accel_bounds_numpy_is_the_jitted_bounds(x64, inputs, seed, given_ends):
+    """The NumPy bounds (no compile: the C MuJoCo path's) are the jitted ones to rounding,
+    with their own end accelerations or given ones, as NumPy arrays of the input dtype."""
+    points, durations, accels = inputs
+    ends = None
+    if given_ends and points.shape[-2] >= 3:
+        ends = np.concatenate([accels[..., :1, :], accels[..., -1:, :]], axis=-2)
+    host = lspb_jax.accel_bounds_numpy(points, durations, ends)
+    assert isinstance(host, np.ndarray) and host.dtype == np.float64
+    device = np.asarray(lspb_jax.accel_bounds(points, durations, ends))
+    np.testing.assert_allclose(host, device, rtol=1e-12, atol=1e-12)
+    single = lspb_jax.accel_bounds_numpy(points.astype(np.float32), durations.astype(np.float32))
+    assert single.dtype == np.float32
