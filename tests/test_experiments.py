@@ -318,6 +318,11 @@ def test_compare_methods_sampling_methods(tmp_path, capsys):
     with pytest.raises(ValueError, match="no best known for regime 'full' from --reference 16"):
         run("compare_methods", *again, "--reference", "16", "--out", str(tmp_path), "--name", "x",
             capsys=capsys)  # fmt: skip
+    with pytest.raises(
+        ValueError, match="was run with --grasp perceived .* this run has --grasp nominal"
+    ):
+        run("compare_methods", *again, "--grasp", "nominal", "--out", str(tmp_path), "--name", "g",
+            capsys=capsys)  # fmt: skip
 
 
 def test_compare_methods_summary_reports_the_rescored_gradient():
