@@ -40,7 +40,11 @@ import time
 import _common
 import numpy as np
 
-METHODS = {"2d": ("grid", "random", "cem", "gradient"), "full": ("random", "cem", "gradient")}
+METHODS = {
+    "2d": ("grid", "random", "cem", "gradient"),
+    "3d": ("random", "cem", "gradient"),
+    "full": ("random", "cem", "gradient"),
+}
 
 
 def main(argv=None):

@@ -64,9 +64,10 @@ def main(argv=None):
                         "antithetic perturbations of width --sigma in logit(u) (0: off)")  # fmt: skip
     p.add_argument("--sigma", type=float, default=0.25,
                    help="the perturbations' standard deviation in logit(u)")  # fmt: skip
-    p.add_argument("--space", choices=("2d", "full"), default="2d",
+    p.add_argument("--space", choices=("2d", "3d", "full"), default="2d",
                    help="what is tuned: 2d (default), one time scale and one blend factor for "
-                        "all; full, every duration and blend acceleration")  # fmt: skip
+                        "all; 3d, the same with the lift's duration apart; full, every "
+                        "duration and blend acceleration")  # fmt: skip
     p.add_argument("--objects", type=int, default=None, help="training objects (default 16; 2)")
     p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 64; 8)")
     _common.add_grasp_argument(p)

@@ -9,7 +9,9 @@ the same set:
   with ``duration_range = (lo, hi)``, and one per blend acceleration (via
   point and coordinate), a factor over the sufficient bound of
   :func:`lspb_jax.accels_from_params`, log-uniform in ``accel_range``;
-- ``"2d"``: one time scale for every segment and one factor for every blend.
+- ``"2d"``: one time scale for every segment and one factor for every blend;
+- ``"3d"``: ``"2d"`` with the last segment timed on its own (its own time
+  scale: for :func:`mjx_hand.pick_task`, the lift), ``(time, blend, last time)``.
 
 :func:`gradient_descent` runs batched multi-start Adam or L-BFGS on ``logit(u)``
 (each element on its own: per-element clipping and its own step), one jitted
@@ -53,15 +55,15 @@ class Space(NamedTuple):
     durations: np.ndarray
     """(n-1,) the start's segment durations [s] (scaled by ``duration_range``)."""
     kind: str
-    """``"full"`` or ``"2d"``."""
+    """``"full"``, ``"2d"`` or ``"3d"``."""
     duration_range: tuple[float, float] = (0.5, 1.5)
     accel_range: tuple[float, float] = (1.1, 8.0)
     """Blend acceleration factors over the sufficient bound, low and high."""
 
     @property
     def dims(self) -> int:
-        if self.kind == "2d":
-            return 2
+        if self.kind in ("2d", "3d"):
+            return int(self.kind[0])
         return len(self.durations) + self.points.size
 
     def decode(self, u):
@@ -81,11 +83,16 @@ class Space(NamedTuple):
         if self.kind == "2d":
             time_u = jnp.broadcast_to(u[..., :1], (*u.shape[:-1], n - 1))
             accel_u = jnp.broadcast_to(u[..., 1:2, None], (*u.shape[:-1], n, J))
+        elif self.kind == "3d":
+            time_u = jnp.concatenate(
+                [jnp.broadcast_to(u[..., :1], (*u.shape[:-1], n - 2)), u[..., 2:3]], axis=-1
+            )
+            accel_u = jnp.broadcast_to(u[..., 1:2, None], (*u.shape[:-1], n, J))
         elif self.kind == "full":
             time_u = u[..., : n - 1]
             accel_u = u[..., n - 1 :].reshape(*u.shape[:-1], n, J)
         else:
-            raise ValueError(f"kind = {self.kind!r} must be 'full' or '2d'")
+            raise ValueError(f"kind = {self.kind!r} must be 'full', '2d' or '3d'")
         base = jnp.broadcast_to(jnp.asarray(self.durations, u.dtype), time_u.shape)
         durations = base * (low + (high - low) * time_u)
         f_low, f_high = np.log(self.accel_range[0]), np.log(self.accel_range[1])
@@ -101,19 +108,26 @@ class Space(NamedTuple):
         time_u = (1.0 - low) / (high - low)
         if self.kind == "2d":
             return np.array([time_u, 0.5])
+        if self.kind == "3d":
+            return np.array([time_u, 0.5, time_u])
         return np.concatenate(
             [np.full(len(self.durations), time_u), np.full(self.points.size, 0.5)]
         )
 
     def check(self) -> None:
         """A ValueError for a kind, shape or range that does not make a search box."""
-        if self.kind not in ("full", "2d"):
-            raise ValueError(f"kind = {self.kind!r} must be 'full' or '2d'")
+        if self.kind not in ("full", "2d", "3d"):
+            raise ValueError(f"kind = {self.kind!r} must be 'full', '2d' or '3d'")
         points, durations = np.asarray(self.points), np.asarray(self.durations)
         if points.ndim != 2 or points.shape[0] < 2 or durations.shape != (points.shape[0] - 1,):
             raise ValueError(
                 f"points {points.shape} and durations {durations.shape} must be (n >= 2, J) "
                 "and (n-1,)"
+            )
+        if self.kind == "3d" and points.shape[0] < 3:
+            raise ValueError(
+                f"kind '3d' times the last segment apart from the others: it needs n >= 3 via "
+                f"points, got {points.shape[0]}"
             )
         _validate.check_finite("points", points)
         _validate.check_finite("durations", durations)

@@ -748,7 +748,7 @@ def test_smooth_disturbance_and_reach_are_bounded_at_their_scales():
 
 
 @settings(max_examples=10, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), kind=st.sampled_from(["full", "2d"]))
+@given(seed=st.integers(0, 2**31 - 1), kind=st.sampled_from(["full", "2d", "3d"]))
 def test_space_decodes_every_point_of_the_box_to_a_feasible_plan(hand, seed, kind):
     task = mjx_hand.pick_task(hand)
     space = search.Space(task.points, task.durations, kind)
@@ -763,13 +763,24 @@ def test_space_decodes_every_point_of_the_box_to_a_feasible_plan(hand, seed, kin
     assert np.all(np.asarray(durations) <= task.durations * high * (1 + 1e-6))
 
 
-def test_2d_space_is_the_full_space_with_tied_coordinates(hand):
+def test_2d_and_3d_spaces_are_the_full_space_with_tied_coordinates(hand):
+    """2d: one time scale, one blend factor; 3d: the same with the last segment's (the
+    lift's) time scale apart."""
     task = mjx_hand.pick_task(hand)
-    two, full = (search.Space(task.points, task.durations, k) for k in ("2d", "full"))
-    u = np.array([[0.3, 0.8]])
-    tied = np.concatenate([np.full((1, 3), 0.3), np.full((1, full.dims - 3), 0.8)], 1)
-    for a, b in zip(two.decode(u), full.decode(tied), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-6)
+    two, three, full = (search.Space(task.points, task.durations, k) for k in ("2d", "3d", "full"))
+    assert (two.dims, three.dims) == (2, 3)
+    for space, u, times in (
+        (two, [0.3, 0.8], [0.3] * 3),
+        (three, [0.3, 0.8, 0.9], [0.3, 0.3, 0.9]),
+    ):
+        tied = np.concatenate([times, np.full(full.dims - 3, 0.8)])[None]
+        for a, b in zip(space.decode(np.array([u])), full.decode(tied), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-6)
+    np.testing.assert_allclose(
+        three.decode(three.encode_start()[None])[0][0], task.durations, rtol=1e-6
+    )
+    with pytest.raises(ValueError, match="kind '3d' times the last segment .* n >= 3"):
+        search.Space(task.points[:2], task.durations[:1], "3d").check()
 
 
 def _quadratic(u):
