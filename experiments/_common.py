@@ -263,14 +263,11 @@ def pick_setup(args, objects: int, held_out: int):
     training = mjx_hand.sample_objects(objects, seed=args.seed)
     held = mjx_hand.held_out_objects(held_out, seed=args.seed)
     grasp = getattr(args, "grasp", "perceived")
-    if grasp == "nominal":
-        on, held_on = {"objects": training}, {"objects": held}
-    else:
 
-        def grasps(objects):
-            return mjx_hand.object_grasps(hand, objects, centre=grasp == "perceived", **options)
+    def grasps(objects):
+        return mjx_hand.object_grasps(hand, objects, centre=grasp == "perceived", **options)
 
-        on, held_on = {"grasps": grasps(training)}, {"grasps": grasps(held)}
+    on = {"objects": training} if grasp == "nominal" else {"grasps": grasps(training)}
     objective = mjx_hand.Objective.create(
         hand, task, planned_lift=True, **on,
         smooth=True, weights=PICK_WEIGHTS,
@@ -279,9 +276,9 @@ def pick_setup(args, objects: int, held_out: int):
         **({} if args.hold is None else {"hold": args.hold}),
     )  # fmt: skip
     if grasp == "nominal":
-        held_objective = objective.with_objects(held_on["objects"])
+        held_objective = objective.with_objects(held)
     else:
-        held_objective = objective.with_grasps(held_on["grasps"])
+        held_objective = objective.with_grasps(grasps(held))
     return hand, task, objective, held_objective
 
 

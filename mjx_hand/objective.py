@@ -667,11 +667,10 @@ def grasp_accels(points, moved, durations, accels, xp=jnp):
         return keep_margin(accels, bounds(points), bounds(moved))
     ends = lambda x: xp.concatenate([x[..., :1, :], x[..., -1:, :]], axis=-2)  # noqa: E731
     end_accels = ends(accels)
-    moved_ends = keep_margin(end_accels, ends(bounds(points)), ends(bounds(moved)))
+    bound = bounds(points, end_accels)  # the ends' own bounds, the interior's at these ends
+    moved_ends = keep_margin(end_accels, ends(bound), ends(bounds(moved)))
     interior = keep_margin(
-        accels[..., 1:-1, :],
-        bounds(points, end_accels)[..., 1:-1, :],
-        bounds(moved, moved_ends)[..., 1:-1, :],
+        accels[..., 1:-1, :], bound[..., 1:-1, :], bounds(moved, moved_ends)[..., 1:-1, :]
     )
     return xp.concatenate([moved_ends[..., :1, :], interior, moved_ends[..., 1:, :]], axis=-2)
 

@@ -29,8 +29,8 @@ import lspb_jax
 from lspb_jax import _validate
 from mjx_hand import _checks
 from mjx_hand.ik import solve_ik
-from mjx_hand.model import Hand, _common_root
-from mjx_hand.objects import Objects
+from mjx_hand.model import Hand, _common_root, compile_spec
+from mjx_hand.objects import Objects, check_objects, edit_spec, start_qpos
 
 
 class Task(NamedTuple):
@@ -301,9 +301,6 @@ def object_grasps(
       points, targets and IK residuals (the first task's durations and accelerations
       are the caller's to choose: ``Objective(grasps=...)`` shares one setting).
     """
-    from mjx_hand.model import compile_spec
-    from mjx_hand.objects import check_objects, edit_spec, start_qpos
-
     check_objects(objects)
     if hand.spec is None:
         raise ValueError(
