@@ -26,15 +26,18 @@
      compiles for about 6-10 minutes on a 2-core CPU.
 
 4. The default timing (the task's durations, blends at twice the sufficient
-   bound) and the tuned one on ``--held-out`` objects never used in tuning:
-   success (the object still held after the lift, drift <= 5 mm), cost,
-   duration.
+   bound) and the tuned one on ``--held-out`` objects (256) never used in
+   tuning: success (the object still held after the lift, drift <= 5 mm) with
+   its 95% Wilson interval, cost, duration. 256, because a success rate is a
+   binomial sample: at 94% the interval is about +-3 points at 256 objects and
+   +-6 at 64, wider than the few points timing moves it (BENCHMARKS.md
+   section 16).
 
 Output in results/demo/<timestamp>/: metrics.json, tuning.png (best cost
 against rollouts), plans.png (the two plans' q, qd, qdd).
 
     python experiments/demo.py [--method cem|gradient] [--space 2d|full] [--budget 192]
-                               [--objects 16] [--grasp perceived|where-it-lies|nominal]
+                               [--objects 16] [--held-out 256] [--grasp perceived|where-it-lies|nominal]
 """
 
 from __future__ import annotations
@@ -69,7 +72,7 @@ def main(argv=None):
                         "all; 3d, the same with the lift's duration apart; full, every "
                         "duration and blend acceleration")  # fmt: skip
     p.add_argument("--objects", type=int, default=None, help="training objects (default 16; 2)")
-    p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 64; 8)")
+    p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 256; 8)")
     _common.add_grasp_argument(p)
     args = p.parse_args(argv)
     _common.check_gradient_options(p, args)
@@ -80,7 +83,7 @@ def main(argv=None):
 
     budget = args.budget or (32 if args.quick else 192)
     count = args.objects or (2 if args.quick else 16)
-    held_count = args.held_out or (8 if args.quick else 64)
+    held_count = args.held_out or (8 if args.quick else 256)
     _, task, objective, held_objective = _common.pick_setup(args, count, held_count)
     space = search.Space(task.points, task.durations, args.space)
     space.check()
@@ -112,6 +115,8 @@ def main(argv=None):
     train, test = forward.settings(durations, accels), held.settings(durations, accels)
     rows = {}
     for i, label in enumerate(("default", "tuned")):
+        held = int(round(float(test.success[i]) * held_count))
+        interval = success_interval(held, held_count)
         rows[label] = {
             "duration": float(np.sum(durations[i])),
             "durations": [float(x) for x in durations[i]],
@@ -119,17 +124,21 @@ def main(argv=None):
             "training_success": float(train.success[i]),
             "held_out_cost": float(test.cost.total[i]),
             "held_out_success": float(test.success[i]),
+            "held_out_held": held,
+            "held_out_success_ci": interval,
             "feasible": bool(test.feasible[i]),
         }
     held_s = clock() - started
 
     print()
     print(f"| timing | duration [s] | training cost ({count} objects) | held-out cost "
-          f"({held_count} objects) | held-out success |")  # fmt: skip
+          f"({held_count} objects) | held-out success [95% CI] |")  # fmt: skip
     print("|---|---|---|---|---|")
     for label, r in rows.items():
         print(f"| {label} | {r['duration']:.3f} | {r['training_cost']:.4g} "
-              f"| {r['held_out_cost']:.4g} | {r['held_out_success']:.0%} |")  # fmt: skip
+              f"| {r['held_out_cost']:.4g} | {r['held_out_held']}/{held_count}, "
+              f"{r['held_out_success']:.1%} [{r['held_out_success_ci'][0]:.1%}, "
+              f"{r['held_out_success_ci'][1]:.1%}] |")  # fmt: skip
     wall = clock()
     import jax
 
@@ -159,6 +168,15 @@ def main(argv=None):
           f"{held_s:.1f} s; wall time {wall:.1f} s")  # fmt: skip
     print(f"plots (tuning.png, plans.png) and metrics in {folder}")
     return metrics
+
+
+def success_interval(held: int, count: int, level: float = 0.95) -> list:
+    """The Wilson score interval of a success rate of ``held`` of ``count`` objects: a
+    held-out figure is a binomial sample (at 94% of 256 objects, about +-3 points)."""
+    from scipy.stats import binomtest
+
+    ci = binomtest(held, count).proportion_ci(confidence_level=level, method="wilson")
+    return [float(ci.low), float(ci.high)]
 
 
 def gradient(args, objective, space, forward):

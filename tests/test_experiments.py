@@ -249,10 +249,24 @@ def test_demo_tunes_the_pick_task_and_scores_held_out_objects(tmp_path, capsys):
     assert 0.5 <= ratio[0] <= 1.5
     assert f"best training cost {tuned['training_cost']:.4g}" in out
     for row in (default, tuned):
-        assert row["feasible"] and row["held_out_success"] * 8 == round(row["held_out_success"] * 8)
+        assert row["feasible"] and row["held_out_held"] == row["held_out_success"] * 8
+        low, high = row["held_out_success_ci"]
+        assert 0.0 <= low <= row["held_out_success"] <= high <= 1.0
+        assert f"| {row['held_out_held']}/8, " in out
     assert default["duration"] == pytest.approx(1.1)  # the task's 0.4 + 0.3 + 0.4 s
     for name in ("tuning.png", "plans.png"):
         assert (tmp_path / "d" / name).stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("held, count", [(245, 256), (0, 64), (64, 64), (1, 8)])
+def test_demo_success_interval_is_the_wilson_interval(held, count):
+    """The held-out success interval against the Wilson score formula written out here."""
+    z = 1.959963984540054  # the normal distribution's 97.5% quantile
+    p = held / count
+    centre = (p + z**2 / (2 * count)) / (1 + z**2 / count)
+    half = z * np.sqrt(p * (1 - p) / count + z**2 / (4 * count**2)) / (1 + z**2 / count)
+    low, high = script("demo").success_interval(held, count)
+    np.testing.assert_allclose([low, high], [centre - half, centre + half], rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", ["allegro_style", "leap_style"])
