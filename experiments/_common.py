@@ -243,6 +243,15 @@ force-band penalty varied most between timings and did not predict holding
 GRASPS = ("perceived", "where-it-lies", "nominal")
 
 
+def success_interval(held: int, count: int, level: float = 0.95) -> list:
+    """The Wilson score interval of a success rate of ``held`` of ``count`` objects: a
+    held-out figure is a binomial sample (at 94% of 256 objects, about +-3 points)."""
+    from scipy.stats import binomtest
+
+    ci = binomtest(held, count).proportion_ci(confidence_level=level, method="wilson")
+    return [float(ci.low), float(ci.high)]
+
+
 def add_grasp_argument(p) -> None:
     """``--grasp``: how the pick task's grasp meets each randomized object."""
     p.add_argument("--grasp", choices=GRASPS, default="perceived",

@@ -28,7 +28,7 @@ evaluations), ``_seconds``, and ``_best_u`` each seed's best setting in the
 space's unit coordinates), best_so_far_<regime>.png.
 
     python experiments/compare_methods.py --quick
-    python experiments/compare_methods.py --seeds 10 --budget 512 --objects 16 --held-out 200  # GPU
+    python experiments/compare_methods.py --seeds 10 --budget 512 --objects 16 --held-out 256  # GPU
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def main(argv=None):
     p.add_argument("--budget", type=int, default=None,
                    help="setting evaluations per seed and method (FRE / objects; default 48, GPU 512)")  # fmt: skip
     p.add_argument("--objects", type=int, default=None, help="training objects (default 4; 16)")
-    p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 16; 200)")
+    p.add_argument("--held-out", type=int, default=None, help="held-out objects (default 64; 256)")
     p.add_argument("--regimes", default="2d,full")
     p.add_argument("--methods", default="grid,random,cem,gradient")
     p.add_argument("--population", type=int, default=8,
@@ -103,7 +103,7 @@ def run(args, folder):
     quick = args.quick
     budget = args.budget or (48 if quick else 512)
     count = args.objects or (4 if quick else 16)
-    held_count = args.held_out or (16 if quick else 200)
+    held_count = args.held_out or (64 if quick else 256)
     reference_budget = args.reference or (128 if quick else 2048)
     regimes = [r.strip() for r in args.regimes.split(",") if r.strip()]
     chosen = {m.strip() for m in args.methods.split(",")}
@@ -361,7 +361,8 @@ def line(method, m) -> str:
 
 
 def held_out_table(held, task, regimes, decode_jit) -> dict:
-    """Success rate and cost on the held-out objects: default, grid best, tuned timings."""
+    """Success rate (with its 95% Wilson interval) and cost on the held-out objects: default,
+    grid best, tuned timings."""
     from mjx_hand import search
 
     candidates = {"default": (task.durations[None], task.accels[None])}
@@ -376,12 +377,17 @@ def held_out_table(held, task, regimes, decode_jit) -> dict:
     table = {}
     for name, (durations, accels) in candidates.items():
         evaluation = held(np.asarray(durations), np.asarray(accels))
+        count = held.num_variants
+        success = float(evaluation.success[0])
         table[name] = {
-            "success": float(evaluation.success[0]),
+            "success": success,
+            "held": int(round(success * count)),
+            "success_ci95": _common.success_interval(int(round(success * count)), count),
             "cost": float(evaluation.cost.total[0]),
             "duration": float(np.sum(durations)),
         }
-        print(f"held-out ({held.num_variants} objects) {name}: success {table[name]['success']:.0%}, "
+        low, high = table[name]["success_ci95"]
+        print(f"held-out ({count} objects) {name}: success {success:.1%} [{low:.1%}, {high:.1%}], "
               f"cost {table[name]['cost']:.4g}", flush=True)  # fmt: skip
     return table
 

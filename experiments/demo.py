@@ -116,7 +116,7 @@ def main(argv=None):
     rows = {}
     for i, label in enumerate(("default", "tuned")):
         held = int(round(float(test.success[i]) * held_count))
-        interval = success_interval(held, held_count)
+        interval = _common.success_interval(held, held_count)
         rows[label] = {
             "duration": float(np.sum(durations[i])),
             "durations": [float(x) for x in durations[i]],
@@ -168,15 +168,6 @@ def main(argv=None):
           f"{held_s:.1f} s; wall time {wall:.1f} s")  # fmt: skip
     print(f"plots (tuning.png, plans.png) and metrics in {folder}")
     return metrics
-
-
-def success_interval(held: int, count: int, level: float = 0.95) -> list:
-    """The Wilson score interval of a success rate of ``held`` of ``count`` objects: a
-    held-out figure is a binomial sample (at 94% of 256 objects, about +-3 points)."""
-    from scipy.stats import binomtest
-
-    ci = binomtest(held, count).proportion_ci(confidence_level=level, method="wilson")
-    return [float(ci.low), float(ci.high)]
 
 
 def gradient(args, objective, space, forward):

@@ -259,13 +259,15 @@ def test_demo_tunes_the_pick_task_and_scores_held_out_objects(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("held, count", [(245, 256), (0, 64), (64, 64), (1, 8)])
-def test_demo_success_interval_is_the_wilson_interval(held, count):
+def test_success_interval_is_the_wilson_interval(held, count):
     """The held-out success interval against the Wilson score formula written out here."""
     z = 1.959963984540054  # the normal distribution's 97.5% quantile
     p = held / count
     centre = (p + z**2 / (2 * count)) / (1 + z**2 / count)
     half = z * np.sqrt(p * (1 - p) / count + z**2 / (4 * count**2)) / (1 + z**2 / count)
-    low, high = script("demo").success_interval(held, count)
+    import _common
+
+    low, high = _common.success_interval(held, count)
     np.testing.assert_allclose([low, high], [centre - half, centre + half], rtol=1e-9, atol=1e-12)
 
 
@@ -322,6 +324,8 @@ def test_compare_methods_sampling_methods(tmp_path, capsys):
     assert set(held) >= {"default", "2d_grid", "2d_cem", "full_cem"}
     for row in held.values():
         assert row["success"] in (0.0, 0.5, 1.0)  # 2 held-out objects
+        assert row["held"] == 2 * row["success"]
+        assert 0.0 <= row["success_ci95"][0] <= row["success"] <= row["success_ci95"][1] <= 1.0
     assert (tmp_path / "c" / "best_so_far_full.png").stat().st_size > 10_000
     # A second run takes the first's reference instead of running it, and refuses a mismatch.
     earlier = str(tmp_path / "c" / "metrics.json")
