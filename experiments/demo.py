@@ -115,8 +115,8 @@ def main(argv=None):
     train, test = forward.settings(durations, accels), held.settings(durations, accels)
     rows = {}
     for i, label in enumerate(("default", "tuned")):
-        held = int(round(float(test.success[i]) * held_count))
-        interval = _common.success_interval(held, held_count)
+        kept = int(round(float(test.success[i]) * held_count))  # objects still held
+        interval = _common.success_interval(kept, held_count)
         rows[label] = {
             "duration": float(np.sum(durations[i])),
             "durations": [float(x) for x in durations[i]],
@@ -124,7 +124,7 @@ def main(argv=None):
             "training_success": float(train.success[i]),
             "held_out_cost": float(test.cost.total[i]),
             "held_out_success": float(test.success[i]),
-            "held_out_held": held,
+            "held_out_held": kept,
             "held_out_success_ci": interval,
             "feasible": bool(test.feasible[i]),
         }
