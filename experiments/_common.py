@@ -253,17 +253,36 @@ def success_interval(held: int, count: int, level: float = 0.95) -> list:
 
 
 def add_grasp_argument(p) -> None:
-    """``--grasp``: how the pick task's grasp meets each randomized object."""
+    """``--grasp``: how the pick task's grasp meets each randomized object; ``--size-error``
+    and ``--place-error``: how well it is measured."""
     p.add_argument("--grasp", choices=GRASPS, default="perceived",
                    help="perceived (default): each object's grasp planned for its size, the palm "
                         "over it (mjx_hand.object_grasps); where-it-lies: for its size and place, "
                         "from the palm's place; nominal: the one grasp of the nominal object")  # fmt: skip
+    p.add_argument("--size-error", type=float, default=0.0,
+                   help="perceived and where-it-lies grasps: each object's size measured with this "
+                        "relative standard deviation (mjx_hand.perceive; default 0, exact)")  # fmt: skip
+    p.add_argument(
+        "--place-error",
+        type=float,
+        default=0.0,
+        help="... and its place with this standard deviation per axis [m] (default 0)",
+    )
+
+
+def grasp_label(args) -> str:
+    """The grasp as results record it: ``args.grasp``, with the measurement errors if any."""
+    size, place = getattr(args, "size_error", 0.0), getattr(args, "place_error", 0.0)
+    if not (size or place):
+        return args.grasp
+    return f"{args.grasp} (size error {size:g}, place error {place:g} m)"
 
 
 def pick_setup(args, objects: int, held_out: int):
     """The hand, its pick task (:func:`mjx_hand.pick_task`), the objective on ``objects``
     training objects (smooth cost, ``PICK_WEIGHTS``) and the same objective on ``held_out``
-    held-out objects, each object with its own grasp as ``args.grasp`` says."""
+    held-out objects, each object with its own grasp as ``args.grasp`` says, planned from
+    its size and place as measured with ``args.size_error`` and ``args.place_error``."""
     import mjx_hand
 
     hand = load_hand(args.model)
@@ -272,11 +291,24 @@ def pick_setup(args, objects: int, held_out: int):
     training = mjx_hand.sample_objects(objects, seed=args.seed)
     held = mjx_hand.held_out_objects(held_out, seed=args.seed)
     grasp = getattr(args, "grasp", "perceived")
+    errors = {"size_error": getattr(args, "size_error", 0.0),
+              "place_error": getattr(args, "place_error", 0.0)}  # fmt: skip
+    if grasp == "nominal" and any(errors.values()):
+        raise ValueError(
+            f"--size-error and --place-error are {errors['size_error']} and "
+            f"{errors['place_error']}: they measure the objects a grasp is planned for, and "
+            "--grasp nominal plans for none (use perceived or where-it-lies)"
+        )
 
-    def grasps(objects):
-        return mjx_hand.object_grasps(hand, objects, centre=grasp == "perceived", **options)
+    def grasps(objects, stream):
+        perceived = None  # measured exactly
+        if any(errors.values()):  # training (stream 0) and held-out objects measured apart
+            perceived = mjx_hand.perceive(objects, **errors, seed=2 * args.seed + stream)
+        return mjx_hand.object_grasps(
+            hand, objects, perceived=perceived, centre=grasp == "perceived", **options
+        )
 
-    on = {"objects": training} if grasp == "nominal" else {"grasps": grasps(training)}
+    on = {"objects": training} if grasp == "nominal" else {"grasps": grasps(training, 0)}
     objective = mjx_hand.Objective.create(
         hand, task, planned_lift=True, **on,
         smooth=True, weights=PICK_WEIGHTS,
@@ -287,7 +319,7 @@ def pick_setup(args, objects: int, held_out: int):
     if grasp == "nominal":
         held_objective = objective.with_objects(held)
     else:
-        held_objective = objective.with_grasps(grasps(held))
+        held_objective = objective.with_grasps(grasps(held, 1))
     return hand, task, objective, held_objective
 
 

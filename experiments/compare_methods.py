@@ -111,7 +111,7 @@ def run(args, folder):
     print(f"task: pick and lift, {objective.num_steps} physics steps per rollout, {count} objects")
     metrics = {
         "budget_settings_per_seed": budget, "objects": count, "held_out": held_count,
-        "seeds": args.seeds, "weights": objective.weights, "grasp": args.grasp, "regimes": {},
+        "seeds": args.seeds, "weights": objective.weights, "grasp": _common.grasp_label(args), "regimes": {},
         "gradient_optimizer": args.optimizer,
         "gradient_soften": args.soften,
         "gradient_perturbations": args.perturbations,
@@ -136,7 +136,12 @@ def run(args, folder):
             best_known(forward, space, reference_budget, args)
             if args.best_known_from is None
             else earlier_best_known(
-                args.best_known_from, regime, reference_budget, count, args.grasp, objective.weights
+                args.best_known_from,
+                regime,
+                reference_budget,
+                count,
+                _common.grasp_label(args),
+                objective.weights,
             )
         )
         out["best_known"] = reference

@@ -144,7 +144,7 @@ def main(argv=None):
 
     metrics = {
         "method": args.method,
-        "grasp": args.grasp,
+        "grasp": _common.grasp_label(args),
         "space": args.space,
         "rows": rows,
         "objects": count,

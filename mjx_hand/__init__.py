@@ -19,7 +19,13 @@ from mjx_hand.cpu_rollout import cpu_rollout
 from mjx_hand.ik import IKResult, fingertip_positions, solve_ik
 from mjx_hand.model import DEFAULT_MODEL, Hand
 from mjx_hand.objective import Evaluation, Objective
-from mjx_hand.objects import Objects, held_out_objects, nominal_objects, sample_objects
+from mjx_hand.objects import (
+    Objects,
+    held_out_objects,
+    nominal_objects,
+    perceive,
+    sample_objects,
+)
 from mjx_hand.rollout import Rollout, rollout
 from mjx_hand.scene import scene
 from mjx_hand.sweep import Axis, SweepResult, sweep
@@ -52,6 +58,7 @@ __all__ = [
     "held_out_objects",
     "nominal_objects",
     "object_grasps",
+    "perceive",
     "pick_task",
     "rollout",
     "sample_objects",

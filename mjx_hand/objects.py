@@ -16,7 +16,8 @@ of the nominal one:
 - ``offset``: a horizontal displacement of its initial position [m].
 
 :func:`sample_objects` draws them, seeded and reproducible;
-:func:`held_out_objects` draws from a separate stream, for evaluation only.
+:func:`held_out_objects` draws from a separate stream, for evaluation only;
+:func:`perceive` measures variants with noise, for grasps planned from a sensor.
 :func:`object_models` compiles one ``mujoco.MjModel`` per variant from the
 hand's spec (MuJoCo's compiler derives everything else: inertia, invweights,
 bounding volumes, ``qpos0``); :func:`batched_model` stacks their MJX models,
@@ -41,7 +42,7 @@ from mjx_hand.model import Hand, compile_spec, lowest_offset, mjx, without_senso
 
 RANGES = {"radius": (0.8, 1.2), "mass": (0.5, 2.0), "friction": (0.4, 1.0), "placement": 0.01}
 """The default randomization: radius +-20%, mass x0.5-2, friction 0.4-1.0, placement +-1 cm."""
-_TRAIN_STREAM, _HELD_OUT_STREAM = 0, 1
+_TRAIN_STREAM, _HELD_OUT_STREAM, _PERCEPTION_STREAM = 0, 1, 2
 
 
 class Objects(NamedTuple):
@@ -121,6 +122,27 @@ def sample_objects(
 def held_out_objects(count: int, seed: int = 0, **ranges) -> Objects:
     """``sample_objects(count, seed, held_out=True, **ranges)``: never used for tuning."""
     return sample_objects(count, seed, held_out=True, **ranges)
+
+
+def perceive(
+    objects: Objects, *, size_error: float = 0.05, place_error: float = 0.005, seed: int = 0
+) -> Objects:
+    """``objects`` as a noisy sensor measures them, for :func:`mjx_hand.object_grasps`'s
+    ``perceived``: each size times ``exp(e)``, ``e ~ N(0, size_error^2)`` (a relative
+    error that keeps sizes positive), each offset plus ``N(0, place_error^2)`` [m] per
+    horizontal axis; mass and friction as they are (a grasp does not see them). Seeded:
+    the same ``(objects, size_error, place_error, seed)`` gives the same measurement."""
+    check_objects(objects)
+    size_error = _checks.real("size_error", size_error, at_least=0.0)
+    place_error = _checks.real("place_error", place_error, at_least=0.0, unit="m")
+    seed = _checks.integer("seed", seed, at_least=0)
+    rng = np.random.default_rng([seed, _PERCEPTION_STREAM])
+    radius = np.asarray(objects.radius_scale, np.float64)
+    offset = np.asarray(objects.offset, np.float64)
+    return objects._replace(
+        radius_scale=radius * np.exp(size_error * rng.standard_normal(radius.shape)),
+        offset=offset + place_error * rng.standard_normal(offset.shape),
+    )
 
 
 def check_objects(objects: Objects) -> None:

@@ -260,8 +260,9 @@ class Grasps(NamedTuple):
     """
 
     objects: Objects
-    """The ``M`` variants as the hand meets them: with ``centre``, each one's offset is 0
-    (the palm is over the object wherever it lies, see :func:`object_grasps`)."""
+    """The ``M`` variants as the hand meets them: with ``centre``, each one's offset is its
+    offset minus the measured one, 0 when measured exactly (the palm is over the object
+    where it was measured to lie, see :func:`object_grasps`)."""
     points: np.ndarray
     """(M, n, J) each variant's via points [rad] (and the palm's rise, as the task's)."""
     targets: np.ndarray
@@ -271,7 +272,13 @@ class Grasps(NamedTuple):
 
 
 def object_grasps(
-    hand: Hand, objects: Objects, *, task=None, centre: bool = True, **task_options
+    hand: Hand,
+    objects: Objects,
+    *,
+    perceived: Objects | None = None,
+    task=None,
+    centre: bool = True,
+    **task_options,
 ) -> Grasps:
     """Each variant's grasp, planned for its object as perceived (its size and place).
 
@@ -290,18 +297,37 @@ def object_grasps(
     With ``centre=False`` each grasp reaches for its object from the palm's own
     place (the offsets stay).
 
+    With ``perceived`` (``M`` variants: the same objects as measured, e.g. by
+    :func:`mjx_hand.perceive`) each grasp is planned for the object's measured size
+    and place, and met by the object as it is: with ``centre`` the palm is over
+    the measured place, so the object lies at its offset minus the measured one.
+    Only the measured sizes and offsets are used.
+
     Args:
       hand: the hand (with its spec: :meth:`Hand.load`).
       objects: ``M`` variants (:func:`mjx_hand.sample_objects`, held-out ones, ...).
+      perceived: the variants as measured (default: ``objects``, measured exactly).
       task: ``(hand, **task_options) -> Task``, default :func:`pick_task`.
       centre: see above.
 
     Returns:
-      :class:`Grasps`: the variants as met (offset 0 with ``centre``), and their via
-      points, targets and IK residuals (the first task's durations and accelerations
-      are the caller's to choose: ``Objective(grasps=...)`` shares one setting).
+      :class:`Grasps`: the variants as met (offset 0 with ``centre`` and exact
+      measurement), and their via points, targets and IK residuals (the residuals
+      against the measured object; the first task's durations and accelerations are
+      the caller's to choose: ``Objective(grasps=...)`` shares one setting).
     """
     check_objects(objects)
+    if perceived is None:
+        perceived = objects
+    else:
+        check_objects(perceived)
+        if perceived.count != objects.count:
+            raise ValueError(
+                f"perceived has {perceived.count} variants and objects {objects.count}: "
+                "perceived measures each of the objects, one for one"
+            )
+        # What the grasp does not see (mass, friction) is the object's own.
+        perceived = objects._replace(radius_scale=perceived.radius_scale, offset=perceived.offset)
     if hand.spec is None:
         raise ValueError(
             "object_grasps compiles each variant from the hand's MjSpec, and this hand has "
@@ -310,10 +336,12 @@ def object_grasps(
     task = pick_task if task is None else task
     if centre:
         _check_shift_invariant(hand)
-        objects = objects._replace(offset=np.zeros_like(np.asarray(objects.offset, np.float64)))
+        measured = np.asarray(perceived.offset, np.float64)
+        objects = objects._replace(offset=np.asarray(objects.offset, np.float64) - measured)
+        perceived = perceived._replace(offset=np.zeros_like(measured))
     tasks = []
     for i in range(objects.count):
-        spec = edit_spec(hand.spec.copy(), hand, objects.take(slice(i, i + 1)))
+        spec = edit_spec(hand.spec.copy(), hand, perceived.take(slice(i, i + 1)))
         model = compile_spec(spec)
         if model.nkey:  # the hand's start is keyframe 0: move the object there as a rollout does
             model.key_qpos[0] = start_qpos(hand, model)

@@ -286,6 +286,33 @@ def test_demo_on_a_bare_four_finger_hand(tmp_path, capsys, name):
     assert tuned["training_cost"] < default["training_cost"]
 
 
+def test_pick_setup_plans_each_grasp_from_a_noisy_measurement():
+    """``--size-error``/``--place-error``: training and held-out objects are measured apart
+    (``mjx_hand.perceive``, seeds 2 seed and 2 seed + 1) and met at their offsets less the
+    measured ones; the results record the errors; a nominal grasp with errors is refused."""
+    import _common
+
+    options = dict(model=None, lift_height=None, seed=3, backend="mujoco", hold=None)
+    exact = argparse.Namespace(**options, grasp="perceived")
+    noisy = argparse.Namespace(**options, grasp="perceived", size_error=0.05, place_error=0.002)
+    _, _, objective, held = _common.pick_setup(noisy, 2, 3)
+    training = mjx_hand.sample_objects(2, seed=3)
+    held_out = mjx_hand.held_out_objects(3, seed=3)
+    for got, objects, seed in ((objective, training, 6), (held, held_out, 7)):
+        seen = mjx_hand.perceive(objects, size_error=0.05, place_error=0.002, seed=seed)
+        np.testing.assert_array_equal(got.grasps.objects.offset, objects.offset - seen.offset)
+        np.testing.assert_array_equal(got.grasps.objects.radius_scale, objects.radius_scale)
+        planned = mjx_hand.object_grasps(mjx_hand.Hand.load(), seen)
+        np.testing.assert_array_equal(got.grasps.targets, planned.targets)
+    _, _, plain, _ = _common.pick_setup(exact, 2, 3)
+    np.testing.assert_array_equal(plain.grasps.objects.offset, 0.0)
+    assert _common.grasp_label(exact) == "perceived"
+    assert _common.grasp_label(noisy) == "perceived (size error 0.05, place error 0.002 m)"
+    nominal = argparse.Namespace(**options, grasp="nominal", size_error=0.0, place_error=0.01)
+    with pytest.raises(ValueError, match="--grasp nominal plans for none"):
+        _common.pick_setup(nominal, 2, 3)
+
+
 def test_compare_methods_sampling_methods(tmp_path, capsys):
     """The comparison's sampling side end to end (the default hand's pick task on C MuJoCo;
     its gradient side is mjx_hand.search.gradient_descent, tested in test_pick.py)."""

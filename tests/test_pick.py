@@ -225,23 +225,36 @@ def _resting_centre(hand, objects, m):
 
 
 @pytest.mark.parametrize("centre", [True, False])
-def test_object_grasps_target_each_object_where_it_rests(hand, centre):
-    """Each variant's targets lie ``press`` inside its own surface, level with its centre (the
-    object at offset 0 when the palm is centred over it, else where it lies), and MuJoCo's
-    forward kinematics of each grasp pose puts the fingertips at its targets within the IK's
-    residual. The plan is the pick task's shape: the same start, the grasp lifted."""
+@pytest.mark.parametrize("measured", ["exactly", "with noise"])
+def test_object_grasps_target_each_object_where_it_rests(hand, centre, measured):
+    """Each variant's targets lie ``press`` inside its surface as measured (exactly, or by
+    ``perceive`` with noise), level with its centre (at offset 0 when the palm is centred
+    over where it was measured, else where it was measured to lie), and MuJoCo's forward
+    kinematics of each grasp pose puts the fingertips at its targets within the IK's
+    residual. The objects are met as they are: their own size, mass and friction, at their
+    offset less the measured one when centred. The plan is the pick task's shape: the same
+    start, the grasp lifted."""
     objects = sample_objects(3, 11)
     press, lift = 0.008, 0.04
-    grasps = mjx_hand.object_grasps(hand, objects, centre=centre, press=press, lift_height=lift)
+    perceived = None
+    if measured == "with noise":
+        perceived = mjx_hand.perceive(objects, size_error=0.05, place_error=0.004, seed=3)
+        assert np.all(np.abs(perceived.radius_scale / objects.radius_scale - 1) > 1e-3)
+    grasps = mjx_hand.object_grasps(
+        hand, objects, perceived=perceived, centre=centre, press=press, lift_height=lift
+    )
     J, F = hand.num_joints, hand.num_fingertips
     assert grasps.points.shape == (3, 4, J + 1) and grasps.targets.shape == (3, F, 3)
-    met = objects._replace(offset=np.zeros((3, 2))) if centre else objects
+    seen = objects if perceived is None else perceived
+    planned = seen._replace(offset=np.zeros((3, 2))) if centre else seen
+    met = objects._replace(offset=objects.offset - seen.offset) if centre else objects
     np.testing.assert_array_equal(grasps.objects.offset, met.offset)
-    np.testing.assert_array_equal(grasps.objects.radius_scale, objects.radius_scale)
+    for field in ("radius_scale", "mass_scale", "friction"):
+        np.testing.assert_array_equal(getattr(grasps.objects, field), getattr(objects, field))
     nominal = mjx_hand.pick_task(hand, press=press, lift_height=lift)
     m_model, d = hand.mj_model, mujoco.MjData(hand.mj_model)
     for m in range(3):
-        middle, radius = _resting_centre(hand, met, m)
+        middle, radius = _resting_centre(hand, planned, m)
         targets = grasps.targets[m]
         np.testing.assert_allclose(
             np.linalg.norm(targets - middle, axis=1), radius - press, atol=1e-6
@@ -254,12 +267,13 @@ def test_object_grasps_target_each_object_where_it_rests(hand, centre):
         mujoco.mj_kinematics(m_model, d)
         reached = np.linalg.norm(d.site_xpos[hand.fingertip_site_ids] - targets, axis=1)
         np.testing.assert_allclose(reached, grasps.residual[m, 1], atol=2e-6)
-        assert reached.max() < 0.005
+        # Measured near the edge of the placement range (9 mm off), it is reached less closely.
+        assert reached.max() < (0.005 if perceived is None else 0.008)
         np.testing.assert_array_equal(grasps.points[m, 0], nominal.points[0])
         np.testing.assert_array_equal(grasps.points[m, 3, :J], grasps.points[m, 2, :J])
         np.testing.assert_allclose(grasps.points[m, :, J], [0, 0, 0, lift])
     # A larger object's grasp differs from the nominal one (a check that it was solved again).
-    big = int(np.argmax(objects.radius_scale))
+    big = int(np.argmax(seen.radius_scale))
     assert np.abs(grasps.points[big, 2] - nominal.points[2]).max() > 1e-2
 
 
@@ -288,6 +302,39 @@ def test_object_grasps_centre_needs_a_world_of_planes(hand):
             mjx_hand.object_grasps(boxed, objects)
         grasps = mjx_hand.object_grasps(boxed, objects, centre=False)
         np.testing.assert_array_equal(grasps.objects.offset, objects.offset)
+
+
+def test_perceive_measures_size_and_place_with_the_errors_asked_for():
+    """``perceive``: seeded and reproducible; sizes off by a log-normal factor and offsets by
+    a normal error of the standard deviations asked for (20000 variants: within 3%); mass and
+    friction untouched; no error gives the objects back; bad input is refused by name; and
+    ``object_grasps`` refuses a measurement of another number of objects."""
+    objects = sample_objects(20000, 4)
+    seen = mjx_hand.perceive(objects, size_error=0.05, place_error=0.003, seed=9)
+    again = mjx_hand.perceive(objects, size_error=0.05, place_error=0.003, seed=9)
+    for a, b in zip(seen, again, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(
+        mjx_hand.perceive(objects, seed=10).radius_scale, mjx_hand.perceive(objects).radius_scale
+    )
+    size = np.log(seen.radius_scale / objects.radius_scale)
+    place = seen.offset - objects.offset
+    assert abs(np.mean(size)) < 0.002 and np.std(size) == pytest.approx(0.05, rel=0.03)
+    assert np.abs(np.mean(place, axis=0)).max() < 1e-4
+    np.testing.assert_allclose(np.std(place, axis=0), 0.003, rtol=0.03)
+    np.testing.assert_array_equal(seen.mass_scale, objects.mass_scale)
+    np.testing.assert_array_equal(seen.friction, objects.friction)
+    exact = mjx_hand.perceive(objects, size_error=0.0, place_error=0.0)
+    for a, b in zip(exact, objects, strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="size_error"):
+        mjx_hand.perceive(objects, size_error=-0.1)
+    with pytest.raises(ValueError, match="place_error"):
+        mjx_hand.perceive(objects, place_error=float("nan"))
+    with pytest.raises(ValueError, match="perceived has 2 variants and objects 3"):
+        mjx_hand.object_grasps(
+            mjx_hand.Hand.load(), sample_objects(3, 0), perceived=sample_objects(2, 0)
+        )
 
 
 @settings(max_examples=25, deadline=None)
