@@ -388,12 +388,13 @@ def held_out_table(held, task, regimes, decode_jit) -> dict:
             "success": success,
             "held": int(round(success * count)),
             "success_ci95": _common.success_interval(int(round(success * count)), count),
+            "lifted": float(evaluation.lifted[0]),
             "cost": float(evaluation.cost.total[0]),
             "duration": float(np.sum(durations)),
         }
         low, high = table[name]["success_ci95"]
         print(f"held-out ({count} objects) {name}: success {success:.1%} [{low:.1%}, {high:.1%}], "
-              f"cost {table[name]['cost']:.4g}", flush=True)  # fmt: skip
+              f"lifted {table[name]['lifted']:.1%}, cost {table[name]['cost']:.4g}", flush=True)  # fmt: skip
     return table
 
 

@@ -28,7 +28,8 @@
 4. The default timing (the task's durations, blends at twice the sufficient
    bound) and the tuned one on ``--held-out`` objects (256) never used in
    tuning: success (the object still held after the lift, drift <= 5 mm) with
-   its 95% Wilson interval, cost, duration. 256, because a success rate is a
+   its 95% Wilson interval, the share lifted (risen with the palm, held within
+   5 mm or not), cost, duration. 256, because a success rate is a
    binomial sample: at 94% the interval is about +-3 points at 256 objects and
    +-6 at 64, wider than the few points timing moves it (BENCHMARKS.md
    section 16).
@@ -126,19 +127,20 @@ def main(argv=None):
             "held_out_success": float(test.success[i]),
             "held_out_held": kept,
             "held_out_success_ci": interval,
+            "held_out_lifted": float(test.lifted[i]),
             "feasible": bool(test.feasible[i]),
         }
     held_s = clock() - started
 
     print()
     print(f"| timing | duration [s] | training cost ({count} objects) | held-out cost "
-          f"({held_count} objects) | held-out success [95% CI] |")  # fmt: skip
-    print("|---|---|---|---|---|")
+          f"({held_count} objects) | held-out success [95% CI] | lifted |")  # fmt: skip
+    print("|---|---|---|---|---|---|")
     for label, r in rows.items():
         print(f"| {label} | {r['duration']:.3f} | {r['training_cost']:.4g} "
               f"| {r['held_out_cost']:.4g} | {r['held_out_held']}/{held_count}, "
               f"{r['held_out_success']:.1%} [{r['held_out_success_ci'][0]:.1%}, "
-              f"{r['held_out_success_ci'][1]:.1%}] |")  # fmt: skip
+              f"{r['held_out_success_ci'][1]:.1%}] | {r['held_out_lifted']:.1%} |")  # fmt: skip
     wall = clock()
     import jax
 

@@ -23,7 +23,9 @@ With ``objects`` (``M`` variants, :mod:`mjx_hand.objects`) every setting is
 rolled out on every variant: its cost terms are the means over the variants,
 and ``Evaluation.success`` the fraction of variants still held at the end
 (drift relative to the palm at most ``success_drift``; without a lift also
-every fingertip touching the object at the end). A batch of ``B``
+every fingertip touching the object at the end), and with a lift
+``Evaluation.lifted`` the fraction that came up with the palm, held or
+not. A batch of ``B``
 settings is ``B * M`` rollouts. A plan longer than ``max_duration`` is
 flagged (``feasible`` False), as is one with an infeasible joint; their cost
 is ``infeasible_penalty`` with zero gradient, and other elements are
@@ -97,6 +99,11 @@ class Evaluation(NamedTuple):
     """(B,) fraction of the object variants held at the end (a diverged rollout's variant is not
     held; without a lift, one not touched by every fingertip at the end is not held either);
     0 where infeasible."""
+    lifted: jax.Array | None = None
+    """(B,) with a lift, the fraction of the object variants lifted: risen from the first
+    recorded frame to the last by at least half the palm's rise, held within
+    ``success_drift`` or not (one that slid in the grasp but came up counts; a diverged
+    rollout's does not); 0 where infeasible; None without a lift."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -563,11 +570,18 @@ class Objective:
         terms = {name: mean(value) for name, value in cost.terms.items()}
         diverged = out.diverged if M == 1 else xp.any(out.diverged.reshape(-1, M), axis=-1)
         success = xp.where(feasible, mean(held.astype(total.dtype)), 0.0)
+        lifted = None
+        if self.planned_lift or self.lift_height:
+            rise = out.object_pos[..., -1, 2] - out.object_pos[..., 0, 2]
+            palm_rise = out.palm_pos[..., -1, 2] - out.palm_pos[..., 0, 2]
+            up = (~out.diverged) & (rise >= 0.5 * palm_rise)
+            lifted = xp.where(feasible, mean(up.astype(total.dtype)), 0.0)
         penalty = xp.full_like(total, self.infeasible_penalty)
         if xp is jnp:
             penalty = jax.lax.stop_gradient(penalty)
         total = xp.where(feasible, total, penalty)
-        return Evaluation(Cost(total, terms, mean(cost.drift)), feasible, diverged, success)
+        cost = Cost(total, terms, mean(cost.drift))
+        return Evaluation(cost, feasible, diverged, success, lifted)
 
     def evaluate(self, durations, accels, points, contact_softening=1.0) -> Evaluation:
         """The unjitted batch evaluation on MJX (to compose under your own jit/grad/vmap).

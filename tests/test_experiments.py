@@ -253,6 +253,7 @@ def test_demo_tunes_the_pick_task_and_scores_held_out_objects(tmp_path, capsys):
         low, high = row["held_out_success_ci"]
         assert 0.0 <= low <= row["held_out_success"] <= high <= 1.0
         assert f"| {row['held_out_held']}/8, " in out
+        assert row["held_out_success"] <= row["held_out_lifted"] <= 1.0  # held implies lifted
     assert default["duration"] == pytest.approx(1.1)  # the task's 0.4 + 0.3 + 0.4 s
     for name in ("tuning.png", "plans.png"):
         assert (tmp_path / "d" / name).stat().st_size > 10_000
@@ -353,6 +354,7 @@ def test_compare_methods_sampling_methods(tmp_path, capsys):
         assert row["success"] in (0.0, 0.5, 1.0)  # 2 held-out objects
         assert row["held"] == 2 * row["success"]
         assert 0.0 <= row["success_ci95"][0] <= row["success"] <= row["success_ci95"][1] <= 1.0
+        assert row["lifted"] in (0.0, 0.5, 1.0)
     assert (tmp_path / "c" / "best_so_far_full.png").stat().st_size > 10_000
     # A second run takes the first's reference instead of running it, and refuses a mismatch.
     earlier = str(tmp_path / "c" / "metrics.json")

@@ -417,6 +417,31 @@ def test_objective_with_grasps_is_each_object_on_its_own_grasp(hand, grasped):
     assert objective.fingerprint()["grasps"] != objective.with_grasps(same).fingerprint()["grasps"]
 
 
+def test_lifted_counts_objects_that_came_up_with_the_palm(hand):
+    """Known answers on C MuJoCo, the pick task at its default timing: the nominal sphere at
+    friction 0.7 is lifted and held; at friction 0.02 it stays on the floor (no grip
+    lifts it), neither; the mean over the two is half. Without a lift there is nothing to
+    count (None)."""
+    task = mjx_hand.pick_task(hand)
+    objects = mjx_hand.Objects(
+        np.ones(2), np.ones(2), np.array([0.7, 0.02]), np.zeros((2, 2))
+    )  # fmt: skip
+    objective = mjx_hand.Objective.create(
+        hand, task, planned_lift=True, smooth=True, backend="mujoco",
+        grasps=mjx_hand.object_grasps(hand, objects),
+        max_duration=1.5 * float(np.sum(task.durations)),
+    )  # fmt: skip
+    both = objective(task.durations[None], task.accels[None])
+    assert both.lifted.tolist() == [0.5] and both.success.tolist() == [0.5]
+    for m, expected in ((0, 1.0), (1, 0.0)):
+        one = objective.with_grasps(mjx_hand.object_grasps(hand, objects.take([m])))
+        out = one(task.durations[None], task.accels[None])
+        assert out.lifted.tolist() == [expected] and out.success.tolist() == [expected]
+    grasp = mjx_hand.default_task(hand)
+    flat = mjx_hand.Objective.create(hand, grasp, backend="mujoco")
+    assert flat(grasp.durations[None], grasp.accels[None]).lifted is None
+
+
 def test_objective_grasps_plan_alike_in_jax_and_numpy(grasped):
     """The MJX path's plans (jax.numpy, under jit) are the C MuJoCo path's (NumPy)."""
     task, _, _, objective = grasped
