@@ -266,7 +266,8 @@ def add_grasp_argument(p) -> None:
         "--place-error",
         type=float,
         default=0.0,
-        help="... and its place with this standard deviation per axis [m] (default 0)",
+        help="perceived and where-it-lies grasps: each object's place measured with this "
+        "standard deviation per horizontal axis [m] (mjx_hand.perceive; default 0, exact)",
     )
 
 

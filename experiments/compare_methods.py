@@ -384,10 +384,11 @@ def held_out_table(held, task, regimes, decode_jit) -> dict:
         evaluation = held(np.asarray(durations), np.asarray(accels))
         count = held.num_variants
         success = float(evaluation.success[0])
+        kept = int(round(success * count))  # objects still held
         table[name] = {
             "success": success,
-            "held": int(round(success * count)),
-            "success_ci95": _common.success_interval(int(round(success * count)), count),
+            "held": kept,
+            "success_ci95": _common.success_interval(kept, count),
             "lifted": float(evaluation.lifted[0]),
             "cost": float(evaluation.cost.total[0]),
             "duration": float(np.sum(durations)),

@@ -558,7 +558,8 @@ class Objective:
             **options,
         )
         held = (~out.diverged) & (cost.drift <= self.success_drift)
-        if not (self.planned_lift or self.lift_height):
+        lifts = bool(self.planned_lift or self.lift_height)
+        if not lifts:
             # No lift: an untouched object does not drift either, so held also means every
             # fingertip touches it at the end.
             held = held & xp.all(out.contact_force[..., -1, :] > 0.0, axis=-1)
@@ -571,7 +572,7 @@ class Objective:
         diverged = out.diverged if M == 1 else xp.any(out.diverged.reshape(-1, M), axis=-1)
         success = xp.where(feasible, mean(held.astype(total.dtype)), 0.0)
         lifted = None
-        if self.planned_lift or self.lift_height:
+        if lifts:
             rise = out.object_pos[..., -1, 2] - out.object_pos[..., 0, 2]
             palm_rise = out.palm_pos[..., -1, 2] - out.palm_pos[..., 0, 2]
             up = (~out.diverged) & (rise >= 0.5 * palm_rise)
